@@ -1,0 +1,55 @@
+"""leaderfollower: adaptive leader-follower formation control of nonholonomic mobile robots.
+
+The controller of Maghenem, Loría & Panteley for N unicycles with Lagrangian dynamics and unknown
+inertial parameters, in a spanning tree behind a virtual reference vehicle. Typical use::
+
+    import leaderfollower as lf
+    scenario = lf.load_scenario("scenarios/paper-pe-adaptive.toml")
+    result = lf.simulate(scenario)
+    result.save("results.npz")
+"""
+
+from .errors import InputError, NumericalFailure, ScenarioError
+from .results import Result
+from .scenario import (
+    Excitation,
+    ExpressionReference,
+    Gains,
+    InitialState,
+    MonteCarlo,
+    Output,
+    Params,
+    Robot,
+    Scenario,
+    SetpointReference,
+    Solver,
+    TableReference,
+    VanishingReference,
+)
+from .scenario_file import load_scenario, scenario_from_dict
+from .simulation import simulate
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Excitation",
+    "ExpressionReference",
+    "Gains",
+    "InitialState",
+    "InputError",
+    "MonteCarlo",
+    "NumericalFailure",
+    "Output",
+    "Params",
+    "Result",
+    "Robot",
+    "Scenario",
+    "ScenarioError",
+    "SetpointReference",
+    "Solver",
+    "TableReference",
+    "VanishingReference",
+    "load_scenario",
+    "scenario_from_dict",
+    "simulate",
+]

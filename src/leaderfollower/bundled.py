@@ -1,0 +1,35 @@
+"""The scenario files shipped with the package (``scenarios/`` in the source tree)."""
+
+from __future__ import annotations
+
+from importlib.resources import files
+from pathlib import Path
+
+PAPER_SCENARIOS = (
+    "paper-pe-dynamic",
+    "paper-pe-adaptive",
+    "paper-vanishing-dynamic",
+    "paper-vanishing-adaptive",
+)
+
+
+def scenarios_dir() -> Path:
+    """Folder holding the bundled ``*.toml`` scenarios (inside the installed package)."""
+    return Path(str(files("leaderfollower") / "scenarios"))
+
+
+def bundled_scenarios() -> list[Path]:
+    """Every bundled scenario file: the paper's four first, then the examples by name."""
+    folder = scenarios_dir()
+    paper = [folder / f"{name}.toml" for name in PAPER_SCENARIOS]
+    others = sorted(path for path in folder.glob("*.toml") if path not in paper)
+    return paper + others
+
+
+def bundled_scenario(name: str) -> Path:
+    """Path of the bundled scenario ``name`` (without ``.toml``)."""
+    path = scenarios_dir() / f"{name}.toml"
+    if not path.is_file():
+        known = ", ".join(p.stem for p in bundled_scenarios())
+        raise FileNotFoundError(f"no bundled scenario '{name}' (bundled: {known})")
+    return path

@@ -1,0 +1,206 @@
+"""The fleet's closed-loop vector field: every robot's model (1)-(3) under the control laws.
+
+The scenario is turned once into flat arrays (:class:`FleetArrays`); the compiled function
+:func:`fleet_rhs` then walks the formation tree in topological order, so that each follower sees
+its leader's actual velocity and acceleration, at a cost linear in the number of robots. The same
+walk fills a table of per-robot signals (errors, virtual controls, torques) that is used both to
+pass leaders' quantities down the tree and to report them.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from . import control, model
+from .expressions import eval_signal
+from .layout import (
+    ADAPTIVE,
+    CONTROLLER_CODES,
+    KINEMATIC,
+    OMEGA,
+    REFERENCE_SIZE,
+    RHO,
+    RHO_KINEMATIC,
+    STRIDE,
+    THETA,
+    THETA_HAT,
+    V,
+    X,
+    Y,
+    StateLayout,
+)
+from .reference import SIGNAL_OMEGA, SIGNAL_P, SIGNAL_V, signal_bank
+from .scenario import Scenario
+
+# Columns of the per-robot signal table filled by every evaluation of the vector field.
+E = 0  # e_θ, e_x, e_y (5)
+E_DOT = 3  # ė (6)
+ETA = 6  # actual v, ω
+ETA_STAR = 8  # v*, ω* (10)
+ETA_STAR_DOT = 10  # v̇*, ω̇*
+ETA_TILDE = 12  # η - η* (8)
+U = 14  # generalised force u (22)/(24a); zero for the kinematic controller
+TAU = 16  # wheel torques B⁻¹ u
+ACCEL = 18  # actual v̇, ω̇ (η̇* for the kinematic controller)
+RHO_DOT = 20  # ρ̇ (11)
+SIGNAL_COLUMNS = 21
+
+
+class FleetArrays(NamedTuple):
+    """A scenario flattened into the arrays the compiled vector field reads."""
+
+    controller: int
+    parents: np.ndarray  # (N,) leader index, -1 for the reference
+    order: np.ndarray  # (N,) topological order
+    offsets: np.ndarray  # (N, 2) d_x, d_y
+    params: np.ndarray  # (N, 3) true m1, m2, c
+    gains: np.ndarray  # (N, 5) kx, ky, ktheta, kd, gamma
+    b_inverse: np.ndarray  # (N, 2, 2)
+    f_threshold: float
+    ops: np.ndarray  # signal programs: v_r, ω_r, p (see reference.py)
+    consts: np.ndarray
+    start: np.ndarray
+    breaks: np.ndarray
+    coeffs: np.ndarray
+    stack: np.ndarray  # workspace of the signal evaluator
+
+
+def fleet_arrays(scenario: Scenario) -> FleetArrays:
+    """Flatten a validated scenario for the compiled vector field."""
+    robots = scenario.robots
+    bank = signal_bank(scenario.reference, scenario.excitation)
+    return FleetArrays(
+        controller=CONTROLLER_CODES[scenario.controller],
+        parents=scenario.tree.parents.copy(),
+        order=scenario.tree.order.copy(),
+        offsets=np.array([robot.offset for robot in robots], dtype=float),
+        params=np.array([robot.params.as_array() for robot in robots], dtype=float),
+        gains=np.array([robot.gains.as_array() for robot in robots], dtype=float),
+        b_inverse=np.array([np.linalg.inv(np.array(robot.B)) for robot in robots], dtype=float),
+        f_threshold=float(scenario.excitation.F_threshold),
+        ops=bank.ops,
+        consts=bank.consts,
+        start=bank.start,
+        breaks=bank.breaks,
+        coeffs=bank.coeffs,
+        stack=np.empty((max(bank.depth, 1), 2)),
+    )
+
+
+def state_layout(scenario: Scenario) -> StateLayout:
+    return StateLayout(CONTROLLER_CODES[scenario.controller], len(scenario.robots))
+
+
+def initial_state(scenario: Scenario) -> np.ndarray:
+    """The state vector at t = 0: reference at its start pose, robots at their initial states."""
+    layout = state_layout(scenario)
+    y0 = np.zeros(layout.size)
+    y0[:REFERENCE_SIZE] = scenario.reference.start
+    blocks = layout.blocks(y0)
+    for i, robot in enumerate(scenario.robots):
+        blocks[i, X], blocks[i, Y], blocks[i, THETA] = robot.initial.x, robot.initial.y, robot.initial.theta
+        if layout.controller == KINEMATIC:
+            blocks[i, RHO_KINEMATIC] = robot.rho0
+            continue
+        blocks[i, V], blocks[i, OMEGA], blocks[i, RHO] = robot.initial.v, robot.initial.omega, robot.rho0
+        if layout.controller == ADAPTIVE:
+            blocks[i, THETA_HAT : THETA_HAT + 3] = robot.estimate0
+    return y0
+
+
+@njit(cache=True, nogil=True)
+def fleet_rhs(t: float, y: np.ndarray, fleet: FleetArrays, dy: np.ndarray, signals: np.ndarray) -> None:
+    """Write ``ẏ`` of the whole fleet into ``dy`` and each robot's signals into ``signals`` (N, 21)."""
+    v_r, v_r_dot = eval_signal(fleet.ops, fleet.consts, fleet.start, SIGNAL_V, t, fleet.breaks, fleet.coeffs, fleet.stack)
+    w_r, w_r_dot = eval_signal(fleet.ops, fleet.consts, fleet.start, SIGNAL_OMEGA, t, fleet.breaks, fleet.coeffs, fleet.stack)
+    p, p_dot = eval_signal(fleet.ops, fleet.consts, fleet.start, SIGNAL_P, t, fleet.breaks, fleet.coeffs, fleet.stack)
+    dy[0], dy[1], dy[2] = model.unicycle_rates(y[2], v_r, w_r)
+
+    controller = fleet.controller
+    stride = STRIDE[controller]
+    for i in fleet.order:
+        base = REFERENCE_SIZE + i * stride
+        leader = fleet.parents[i]
+        if leader < 0:
+            x_l, y_l, th_l = y[0], y[1], y[2]
+            v_l, w_l, v_l_dot, w_l_dot = v_r, w_r, v_r_dot, w_r_dot
+        else:
+            lb = REFERENCE_SIZE + leader * stride
+            x_l, y_l, th_l = y[lb + X], y[lb + Y], y[lb + THETA]
+            v_l, w_l = signals[leader, ETA], signals[leader, ETA + 1]
+            v_l_dot, w_l_dot = signals[leader, ACCEL], signals[leader, ACCEL + 1]
+        kx, ky, kth, kd, gamma = fleet.gains[i, 0], fleet.gains[i, 1], fleet.gains[i, 2], fleet.gains[i, 3], fleet.gains[i, 4]
+        theta = y[base + THETA]
+        rho = y[base + (RHO_KINEMATIC if controller == KINEMATIC else RHO)]
+
+        e_th, e_x, e_y = control.formation_error(
+            y[base + X], y[base + Y], theta, x_l, y_l, th_l, fleet.offsets[i, 0], fleet.offsets[i, 1]
+        )
+        v_s, w_s = control.virtual_control(e_th, e_x, e_y, v_l, w_l, rho, p, kx, ky, kth)
+        if controller == KINEMATIC:
+            v, w = v_s, w_s
+        else:
+            v, w = y[base + V], y[base + OMEGA]
+        ed_th, ed_x, ed_y = control.error_rates(e_th, e_x, e_y, v, w, v_l, w_l)
+        rho_dot = -control.weight_gain(v_l, w_l, fleet.f_threshold) * rho
+        vd_s, wd_s = control.virtual_control_rate(
+            e_th, e_x, e_y, ed_th, ed_x, ed_y, v_l, w_l, v_l_dot, w_l_dot, rho, rho_dot, p, p_dot, kx, ky, kth
+        )
+        v_t, w_t = v - v_s, w - w_s
+        m1, m2, c = fleet.params[i, 0], fleet.params[i, 1], fleet.params[i, 2]
+
+        dy[base + X], dy[base + Y], dy[base + THETA] = model.unicycle_rates(theta, v, w)
+        if controller == KINEMATIC:
+            u1 = u2 = 0.0
+            a_v, a_w = vd_s, wd_s
+            dy[base + RHO_KINEMATIC] = rho_dot
+        else:
+            if controller == ADAPTIVE:
+                h = base + THETA_HAT
+                u1, u2, dm1, dm2, dc = control.adaptive_control(
+                    y[h], y[h + 1], y[h + 2], w, v_s, w_s, vd_s, wd_s, v_t, w_t, kd, gamma
+                )
+                dy[h], dy[h + 1], dy[h + 2] = dm1, dm2, dc
+            else:
+                u1, u2 = control.known_parameter_control(m1, m2, c, w, v_s, w_s, vd_s, wd_s, v_t, w_t, kd)
+            a_v, a_w = model.acceleration(m1, m2, c, v, w, u1, u2)
+            dy[base + V], dy[base + OMEGA], dy[base + RHO] = a_v, a_w, rho_dot
+        tau1, tau2 = model.wheel_torques(fleet.b_inverse[i], u1, u2)
+
+        row = signals[i]
+        row[E], row[E + 1], row[E + 2] = e_th, e_x, e_y
+        row[E_DOT], row[E_DOT + 1], row[E_DOT + 2] = ed_th, ed_x, ed_y
+        row[ETA], row[ETA + 1] = v, w
+        row[ETA_STAR], row[ETA_STAR + 1] = v_s, w_s
+        row[ETA_STAR_DOT], row[ETA_STAR_DOT + 1] = vd_s, wd_s
+        row[ETA_TILDE], row[ETA_TILDE + 1] = v_t, w_t
+        row[U], row[U + 1] = u1, u2
+        row[TAU], row[TAU + 1] = tau1, tau2
+        row[ACCEL], row[ACCEL + 1] = a_v, a_w
+        row[RHO_DOT] = rho_dot
+
+
+@njit(cache=True, nogil=True)
+def signals_along(times: np.ndarray, states: np.ndarray, fleet: FleetArrays) -> np.ndarray:
+    """The per-robot signal table at each sample: shape (T, N, 21)."""
+    n_robots = fleet.parents.size
+    out = np.empty((times.size, n_robots, SIGNAL_COLUMNS))
+    dy = np.empty(states.shape[1])
+    for k in range(times.size):
+        fleet_rhs(times[k], states[k], fleet, dy, out[k])
+    return out
+
+
+def vector_field(fleet: FleetArrays, size: int):
+    """``f(t, y) -> ẏ`` as a plain Python callable (for SciPy's solvers and for tests)."""
+    signals = np.empty((fleet.parents.size, SIGNAL_COLUMNS))
+
+    def f(t: float, y: np.ndarray) -> np.ndarray:
+        dy = np.empty(size)
+        fleet_rhs(float(t), np.ascontiguousarray(y, dtype=float), fleet, dy, signals)
+        return dy
+
+    return f

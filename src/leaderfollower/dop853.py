@@ -1,0 +1,216 @@
+"""A compiled port of SciPy's DOP853 (``solve_ivp(method="DOP853")``) for the fleet's vector field.
+
+Same Butcher tableau (read from SciPy itself), same error norm, same step-size control and initial
+step selection, and the same 7th-order dense output for sampling; so the compiled engine takes the
+same steps as SciPy does at equal tolerances and its answers can be checked against SciPy's. It
+stops early when the state stops being finite or grows past a bound, reporting when and where.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+from scipy.integrate._ivp import dop853_coefficients as _tableau
+
+from .closedloop import SIGNAL_COLUMNS, FleetArrays, fleet_rhs
+
+N_STAGES = _tableau.N_STAGES  # 12
+N_STAGES_EXTENDED = _tableau.N_STAGES_EXTENDED  # 16
+INTERPOLATOR_POWER = _tableau.INTERPOLATOR_POWER  # 7
+A = np.ascontiguousarray(_tableau.A)
+B = np.ascontiguousarray(_tableau.B)
+C = np.ascontiguousarray(_tableau.C)
+E3 = np.ascontiguousarray(_tableau.E3)
+E5 = np.ascontiguousarray(_tableau.E5)
+D = np.ascontiguousarray(_tableau.D)
+
+SAFETY = 0.9
+MIN_FACTOR = 0.2
+MAX_FACTOR = 10.0
+ERROR_EXPONENT = -1.0 / 8.0  # -1 / (error estimator order + 1)
+
+FINISHED, DIVERGED, FAILED = 0, 1, 2
+"""Status codes: reached the end; state non-finite or past the bound; step size underflow."""
+
+
+@njit(cache=True, nogil=True)
+def _rms(x: np.ndarray) -> float:
+    return np.sqrt(np.sum(x * x) / x.size)
+
+
+@njit(cache=True, nogil=True)
+def _stage_state(K: np.ndarray, y: np.ndarray, s: int, h: float, out: np.ndarray) -> None:
+    """``out = y + (K[:s].T @ A[s, :s]) * h``: the state at which stage s is evaluated."""
+    n = y.size
+    for j in range(n):
+        acc = 0.0
+        for k in range(s):
+            acc += K[k, j] * A[s, k]
+        out[j] = y[j] + acc * h
+
+
+@njit(cache=True, nogil=True)
+def _first_bad(y: np.ndarray, bound: float) -> int:
+    """Index of the first component of y that is not finite or exceeds the bound, else -1."""
+    for j in range(y.size):
+        if not np.isfinite(y[j]) or abs(y[j]) > bound:
+            return j
+    return -1
+
+
+@njit(cache=True, nogil=True)
+def integrate(
+    fleet: FleetArrays,
+    y0: np.ndarray,
+    t0: float,
+    t_end: float,
+    t_out: np.ndarray,
+    rtol: float,
+    atol: float,
+    bound: float,
+    states_out: np.ndarray,
+) -> tuple[int, float, int, int, int, int, int]:
+    """Integrate the fleet from ``(t0, y0)`` to ``t_end``, sampling the state at ``t_out``.
+
+    Writes the samples into ``states_out`` (len(t_out), n). Returns ``(status, t_stop,
+    bad_component, samples_written, nfev, accepted, rejected)``; ``bad_component`` is the state
+    index that was not finite or past ``bound`` when ``status == DIVERGED``, else -1.
+    """
+    n = y0.size
+    signals = np.empty((fleet.parents.size, SIGNAL_COLUMNS))
+    K = np.empty((N_STAGES_EXTENDED, n))
+    y = y0.copy()
+    y_new = np.empty(n)
+    y_stage = np.empty(n)
+    f = np.empty(n)
+    scale = np.empty(n)
+    err5 = np.empty(n)
+    err3 = np.empty(n)
+    F = np.empty((INTERPOLATOR_POWER, n))
+    nfev = 0
+    accepted = 0
+    rejected = 0
+    sample = 0
+    n_out = t_out.size
+
+    fleet_rhs(t0, y, fleet, f, signals)
+    nfev += 1
+    bad = _first_bad(f, np.inf)
+    if bad >= 0:
+        return DIVERGED, t0, bad, sample, nfev, accepted, rejected
+
+    # Initial step: Hairer, Norsett & Wanner, Sec. II.4, as in scipy.integrate._ivp.common.
+    interval = abs(t_end - t0)
+    for j in range(n):
+        scale[j] = atol + abs(y[j]) * rtol
+    d0 = _rms(y / scale)
+    d1 = _rms(f / scale)
+    h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
+    h0 = min(h0, interval)
+    for j in range(n):
+        y_stage[j] = y[j] + h0 * f[j]
+    fleet_rhs(t0 + h0, y_stage, fleet, K[1], signals)
+    nfev += 1
+    d2 = _rms((K[1] - f) / scale) / h0
+    if d1 <= 1e-15 and d2 <= 1e-15:
+        h1 = max(1e-6, h0 * 1e-3)
+    else:
+        h1 = (0.01 / max(d1, d2)) ** (1.0 / 8.0)
+    h_abs = min(100.0 * h0, h1, interval)
+
+    t = t0
+    while t < t_end:
+        min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
+        if h_abs < min_step:
+            h_abs = min_step
+        step_rejected = False
+        while True:
+            if h_abs < min_step:
+                return FAILED, t, -1, sample, nfev, accepted, rejected
+            t_new = t + h_abs
+            if t_new > t_end:
+                t_new = t_end
+            h = t_new - t
+            h_abs = abs(h)
+
+            K[0] = f
+            for s in range(1, N_STAGES):
+                _stage_state(K, y, s, h, y_stage)
+                fleet_rhs(t + C[s] * h, y_stage, fleet, K[s], signals)
+            for j in range(n):
+                acc = 0.0
+                for k in range(N_STAGES):
+                    acc += K[k, j] * B[k]
+                y_new[j] = y[j] + h * acc
+            fleet_rhs(t + h, y_new, fleet, K[N_STAGES], signals)
+            nfev += N_STAGES
+
+            for j in range(n):
+                scale[j] = atol + max(abs(y[j]), abs(y_new[j])) * rtol
+                a5 = 0.0
+                a3 = 0.0
+                for k in range(N_STAGES + 1):
+                    a5 += K[k, j] * E5[k]
+                    a3 += K[k, j] * E3[k]
+                err5[j] = a5 / scale[j]
+                err3[j] = a3 / scale[j]
+            e5 = np.sum(err5 * err5)
+            e3 = np.sum(err3 * err3)
+            if e5 == 0.0 and e3 == 0.0:
+                error_norm = 0.0
+            else:
+                error_norm = abs(h) * e5 / np.sqrt((e5 + 0.01 * e3) * n)
+            if not np.isfinite(error_norm):
+                bad = _first_bad(y_new, np.inf)
+                for k in range(N_STAGES + 1):
+                    if bad < 0:
+                        bad = _first_bad(K[k], np.inf)
+                return DIVERGED, t, bad, sample, nfev, accepted, rejected
+
+            if error_norm < 1.0:
+                if error_norm == 0.0:
+                    factor = MAX_FACTOR
+                else:
+                    factor = min(MAX_FACTOR, SAFETY * error_norm**ERROR_EXPONENT)
+                if step_rejected:
+                    factor = min(1.0, factor)
+                h_abs *= factor
+                break
+            h_abs *= max(MIN_FACTOR, SAFETY * error_norm**ERROR_EXPONENT)
+            step_rejected = True
+            rejected += 1
+        accepted += 1
+
+        if sample < n_out and t_out[sample] <= t_new:
+            # Dense output of DOP853 (scipy's Dop853DenseOutput): three extra stages.
+            for s in range(N_STAGES + 1, N_STAGES_EXTENDED):
+                _stage_state(K, y, s, h, y_stage)
+                fleet_rhs(t + C[s] * h, y_stage, fleet, K[s], signals)
+            nfev += N_STAGES_EXTENDED - N_STAGES - 1
+            for j in range(n):
+                delta = y_new[j] - y[j]
+                F[0, j] = delta
+                F[1, j] = h * K[0, j] - delta
+                F[2, j] = 2.0 * delta - h * (K[N_STAGES, j] + K[0, j])
+                for r in range(INTERPOLATOR_POWER - 3):
+                    acc = 0.0
+                    for k in range(N_STAGES_EXTENDED):
+                        acc += D[r, k] * K[k, j]
+                    F[3 + r, j] = h * acc
+            while sample < n_out and t_out[sample] <= t_new:
+                x = (t_out[sample] - t) / h
+                for j in range(n):
+                    acc = 0.0
+                    for i in range(INTERPOLATOR_POWER):
+                        acc += F[INTERPOLATOR_POWER - 1 - i, j]
+                        acc *= x if i % 2 == 0 else 1.0 - x
+                    states_out[sample, j] = acc + y[j]
+                sample += 1
+
+        bad = _first_bad(y_new, bound)
+        y[:] = y_new
+        f[:] = K[N_STAGES]
+        t = t_new
+        if bad >= 0:
+            return DIVERGED, t, bad, sample, nfev, accepted, rejected
+    return FINISHED, t, -1, sample, nfev, accepted, rejected

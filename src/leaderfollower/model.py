@@ -1,0 +1,48 @@
+"""The robot: unicycle kinematics (1) and Lagrangian dynamics (2)-(3), as pure compiled functions.
+
+``M η̇ + C(ω) η = u`` with ``M = [[m1, m2], [m2, m1]]`` and ``C(ω) = [[0, c ω], [-c ω, 0]]``, so
+``C(ω) η = [c ω², -c ω v]``. The wheel torques are ``τ = B⁻¹ u``. Units: SI (m, rad, s, kg, N m).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def unicycle_rates(theta: float, v: float, omega: float) -> tuple[float, float, float]:
+    """``(ẋ, ẏ, θ̇)`` of eq (1) for heading θ, forward velocity v and angular velocity ω."""
+    return v * np.cos(theta), v * np.sin(theta), omega
+
+
+@njit(cache=True, nogil=True)
+def coriolis_term(c: float, v: float, omega: float, a: float, b: float) -> tuple[float, float]:
+    """``C(ω) [a, b]`` of eq (3): ``[c ω b, -c ω a]``."""
+    return c * omega * b, -c * omega * a
+
+
+@njit(cache=True, nogil=True)
+def inertia_times(m1: float, m2: float, a: float, b: float) -> tuple[float, float]:
+    """``M [a, b]`` of eq (3)."""
+    return m1 * a + m2 * b, m2 * a + m1 * b
+
+
+@njit(cache=True, nogil=True)
+def acceleration(
+    m1: float, m2: float, c: float, v: float, omega: float, u1: float, u2: float
+) -> tuple[float, float]:
+    """``η̇ = M⁻¹ (u - C(ω) η)`` of eq (2a): the robot's actual accelerations ``(v̇, ω̇)``."""
+    cv, cw = coriolis_term(c, v, omega, v, omega)
+    r1, r2 = u1 - cv, u2 - cw
+    det = m1 * m1 - m2 * m2
+    return (m1 * r1 - m2 * r2) / det, (m1 * r2 - m2 * r1) / det
+
+
+@njit(cache=True, nogil=True)
+def wheel_torques(b_inverse: np.ndarray, u1: float, u2: float) -> tuple[float, float]:
+    """``τ = B⁻¹ u``: the wheel torques that produce the generalised force u."""
+    return (
+        b_inverse[0, 0] * u1 + b_inverse[0, 1] * u2,
+        b_inverse[1, 0] * u1 + b_inverse[1, 1] * u2,
+    )

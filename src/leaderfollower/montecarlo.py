@@ -1,0 +1,253 @@
+"""Monte-Carlo studies: many runs of one scenario from random initial conditions, over all cores.
+
+Run ``k`` of a study with seed ``s`` draws its initial poses from ``numpy.random.default_rng([s, k])``,
+so every run is reproducible on its own: :func:`run_scenario` rebuilds the scenario of one run, and
+``simulate(run_scenario(...))`` gives the same outcome as the batch. Runs are independent adaptive
+integrations (no lockstep), spread over threads: the compiled engine releases the GIL.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import os
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .closedloop import E, TAU, fleet_arrays, initial_state, signals_along, state_layout
+from .layout import THETA, X, Y
+from .results import SETTLE_TOLERANCE, Result, settle_times, write_json
+from .scenario import InitialState, MonteCarlo, Scenario
+from .simulation import ENGINES, STATUS_NAMES, failure_message, simulate
+
+RUN_STATUS = {"finished": "ok", "diverged": "diverged", "failed": "failed"}
+ROBOT_COLUMNS = ("x0", "y0", "theta0", "final_e", "settle_time", "peak_tau")
+
+
+def initial_conditions(scenario: Scenario, spec: MonteCarlo, run: int) -> np.ndarray:
+    """Initial ``(x, y, θ)`` of every robot in run ``run``: uniform around the scenario's poses."""
+    rng = np.random.default_rng([spec.seed, run])
+    nominal = np.array([(r.initial.x, r.initial.y, r.initial.theta) for r in scenario.robots])
+    spread = np.array([spec.position_spread, spec.position_spread, spec.heading_spread])
+    return nominal + rng.uniform(-1.0, 1.0, size=nominal.shape) * spread
+
+
+def run_scenario(scenario: Scenario, spec: MonteCarlo, run: int) -> Scenario:
+    """The scenario of run ``run`` alone (same everything, the run's initial poses)."""
+    poses = initial_conditions(scenario, spec, run)
+    robots = tuple(
+        dataclasses.replace(
+            robot,
+            initial=InitialState(x=float(x), y=float(y), theta=float(theta), v=robot.initial.v,
+                                 omega=robot.initial.omega),
+        )
+        for robot, (x, y, theta) in zip(scenario.robots, poses)
+    )
+    return dataclasses.replace(scenario, name=f"{scenario.name}-run{run}", robots=robots)
+
+
+def outcome(
+    t: np.ndarray, e: np.ndarray, tau: np.ndarray, theta_hat: np.ndarray, params: np.ndarray, ok: bool
+) -> dict[str, np.ndarray]:
+    """Per-robot final ``|e|``, settling time (NaN: never), peak ``|τ|`` and final ``|Θ̃|``."""
+    error = np.linalg.norm(e, axis=-1)
+    settle = settle_times(t, error, SETTLE_TOLERANCE if ok else -1.0)
+    return {
+        "final_e": error[-1],
+        "settle_time": np.array([math.nan if s is None else s for s in settle]),
+        "peak_tau": np.linalg.norm(tau, axis=-1).max(axis=0),
+        "final_theta_tilde": np.linalg.norm(theta_hat[-1] - params, axis=-1),
+        "initial_distance": np.array(error[0].max()),
+    }
+
+
+def result_outcome(result: Result) -> dict[str, np.ndarray]:
+    """:func:`outcome` of a full :class:`Result` (a run re-simulated alone)."""
+    return outcome(result.t, result.e, result.tau, result.theta_hat, result.params, result.ok)
+
+
+@dataclass(frozen=True)
+class Study:
+    """The table of a Monte-Carlo study: one row per finished run, ordered by run id."""
+
+    scenario: Scenario
+    spec: MonteCarlo
+    columns: tuple[str, ...]
+    rows: tuple[dict[str, Any], ...]
+    interrupted: bool = False
+
+    def column(self, name: str) -> np.ndarray:
+        return np.array([row[name] for row in self.rows], dtype=float if name not in ("status",) else object)
+
+    def run_settle_time(self) -> np.ndarray:
+        """Per row, the time after which every robot stays settled (inf: some robot never does)."""
+        names = self.scenario.names
+        times = np.array([[row[f"{n}_settle_time"] for n in names] for row in self.rows], dtype=float)
+        times = np.where(np.isnan(times), np.inf, times)
+        return times.max(axis=1) if self.rows else np.empty(0)
+
+    def converged(self) -> np.ndarray:
+        """Per row: the run finished and every robot's final ``|e|`` is below the settle tolerance."""
+        names = self.scenario.names
+        return np.array([
+            row["status"] == "ok" and all(row[f"{n}_final_e"] < SETTLE_TOLERANCE for n in names)
+            for row in self.rows
+        ], dtype=bool)  # fmt: skip
+
+    def slowest(self, count: int = 5) -> list[int]:
+        """Run ids of the ``count`` slowest runs (never-settled runs first)."""
+        order = np.argsort(-self.run_settle_time(), kind="stable")[:count]
+        return [int(self.rows[k]["run"]) for k in order]
+
+    def summary(self) -> dict[str, Any]:
+        settle = self.run_settle_time()
+        finite = settle[np.isfinite(settle)]
+        percentiles = {
+            f"p{q}": (float(np.percentile(finite, q)) if finite.size else None) for q in (10, 50, 90, 99)
+        }
+        percentiles["max"] = float(finite.max()) if finite.size else None
+        statuses = [row["status"] for row in self.rows]
+        worst = self.slowest(1)
+        return {
+            "scenario": self.scenario.name,
+            "controller": self.scenario.controller,
+            "runs_requested": self.spec.runs,
+            "runs": len(self.rows),
+            "interrupted": self.interrupted,
+            "seed": self.spec.seed,
+            "position_spread": self.spec.position_spread,
+            "heading_spread": self.spec.heading_spread,
+            "settle_tolerance": SETTLE_TOLERANCE,
+            "fraction_converged": float(self.converged().mean()) if self.rows else None,
+            "status_counts": {s: statuses.count(s) for s in ("ok", "diverged", "failed")},
+            "settle_time_percentiles": percentiles,
+            "runs_never_settled": int(np.isinf(settle).sum()),
+            "worst_run": worst[0] if worst else None,
+            "rtol": self.scenario.solver.rtol,
+            "atol": self.scenario.solver.atol,
+        }
+
+    def write_csv(self, path: str | os.PathLike[str]) -> Path:
+        """Write the table; floats in full precision (``repr``), so a row reproduces its run."""
+        path = Path(path)
+        partial = path.with_name(path.name + ".partial")
+        with open(partial, "w", newline="", encoding="utf-8") as stream:
+            writer = csv.writer(stream)
+            writer.writerow(self.columns)
+            for row in self.rows:
+                writer.writerow([_cell(row[c]) for c in self.columns])
+        os.replace(partial, path)
+        return path
+
+
+def _cell(value: Any) -> str:
+    if isinstance(value, float):
+        return "" if math.isnan(value) else repr(value)
+    return str(value)
+
+
+def study_columns(scenario: Scenario) -> tuple[str, ...]:
+    per_robot = ROBOT_COLUMNS + (("final_theta_tilde",) if scenario.controller == "adaptive" else ())
+    robots = tuple(f"{robot.name}_{c}" for robot in scenario.robots for c in per_robot)
+    return ("run", "status", "t_stop", "initial_distance", *robots, "message")
+
+
+def montecarlo(
+    scenario: Scenario,
+    runs: int | None = None,
+    seed: int | None = None,
+    workers: int | None = None,
+    progress: bool = False,
+    on_run: Callable[[int, int], None] | None = None,
+) -> Study:
+    """Simulate ``runs`` runs of ``scenario`` from random initial poses and tabulate their outcome.
+
+    ``runs``/``seed`` override the scenario's ``[montecarlo]`` table (or its defaults). ``on_run``
+    is called as ``on_run(done, total)`` after each run. Ctrl-C (KeyboardInterrupt) stops the
+    study: the runs finished so far are returned, with ``interrupted=True``.
+    """
+    spec = scenario.montecarlo or MonteCarlo()
+    spec = dataclasses.replace(spec, runs=spec.runs if runs is None else runs, seed=spec.seed if seed is None else seed)
+    fleet = fleet_arrays(scenario)
+    layout = state_layout(scenario)
+    nominal = initial_state(scenario)
+    times = scenario.sample_times
+    solver = scenario.solver
+    integrate = ENGINES[solver.engine]
+    columns = study_columns(scenario)
+    names = scenario.names
+    per_robot = [c for c in columns if c.startswith(f"{names[0]}_")]
+
+    def one_run(run: int) -> dict[str, Any]:
+        y0 = nominal.copy()
+        blocks = layout.blocks(y0)
+        blocks[:, [X, Y, THETA]] = initial_conditions(scenario, spec, run)
+        own = fleet._replace(stack=np.empty_like(fleet.stack))  # the signal workspace is per thread
+        trajectory = integrate(own, y0, times, solver.rtol, solver.atol, solver.divergence_bound)
+        signals = signals_along(trajectory.times, trajectory.states, own)
+        theta_hat = layout.get_estimates(trajectory.states) if layout.has("m1_hat") else np.full(
+            (trajectory.times.size, len(names), 3), np.nan
+        )
+        status = STATUS_NAMES[trajectory.status]
+        values = outcome(trajectory.times, signals[:, :, E : E + 3], signals[:, :, TAU : TAU + 2], theta_hat,
+                         own.params, status == "finished")
+        row: dict[str, Any] = {
+            "run": run,
+            "status": RUN_STATUS[status],
+            "t_stop": float(trajectory.t_stop),
+            "initial_distance": float(values["initial_distance"]),
+            "message": failure_message(scenario, layout, trajectory),
+        }
+        poses = blocks[:, [X, Y, THETA]]
+        for i, name in enumerate(names):
+            cells = {"x0": poses[i, 0], "y0": poses[i, 1], "theta0": poses[i, 2]}
+            cells.update({key: values[key][i] for key in ("final_e", "settle_time", "peak_tau", "final_theta_tilde")})
+            for column in per_robot:
+                key = column[len(names[0]) + 1 :]
+                row[f"{name}_{key}"] = float(cells[key])
+        return row
+
+    rows: dict[int, dict[str, Any]] = {}
+    interrupted = False
+    from tqdm import tqdm  # noqa: PLC0415
+
+    bar = tqdm(total=spec.runs, unit="run", disable=not progress, smoothing=0.1, dynamic_ncols=True)
+    pool = ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1)
+    futures = {pool.submit(one_run, run): run for run in range(spec.runs)}
+    try:
+        for future in as_completed(futures):
+            row = future.result()
+            rows[row["run"]] = row
+            bar.update(1)
+            if on_run is not None:
+                on_run(len(rows), spec.runs)
+    except KeyboardInterrupt:
+        interrupted = True
+        for future in futures:
+            future.cancel()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+        bar.close()
+    if interrupted:
+        for future, run in futures.items():  # runs that were already running finish cleanly
+            if future.done() and not future.cancelled() and future.exception() is None:
+                rows.setdefault(run, future.result())
+    ordered = tuple(rows[k] for k in sorted(rows))
+    return Study(scenario=scenario, spec=spec, columns=columns, rows=ordered, interrupted=interrupted)
+
+
+def write_study(study: Study, out: Path, slowest: int = 5) -> list:
+    """Write ``runs.csv``, ``summary.json`` and the study's figures into ``out``."""
+    from .plots import montecarlo_figures  # noqa: PLC0415
+
+    out.mkdir(parents=True, exist_ok=True)
+    study.write_csv(out / "runs.csv")
+    write_json(out / "summary.json", study.summary())
+    slow = {run: simulate(run_scenario(study.scenario, study.spec, run)) for run in study.slowest(slowest)}
+    return montecarlo_figures(study, slow, out)

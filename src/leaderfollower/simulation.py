@@ -1,0 +1,186 @@
+"""``simulate(scenario) -> Result``: integrate the closed loop and sample it every ``output.dt``.
+
+Two engines take the same steps on the same compiled vector field: ``compiled`` (the default, a
+Numba port of DOP853, :mod:`leaderfollower.dop853`) and ``scipy`` (SciPy's own DOP853 driven step
+by step, kept as the validation route). Both stop early, keeping what was computed, when the state
+stops being finite or grows past ``solver.divergence_bound``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.integrate import DOP853
+
+from . import dop853
+from .closedloop import (
+    E,
+    ETA,
+    ETA_TILDE,
+    TAU,
+    FleetArrays,
+    fleet_arrays,
+    initial_state,
+    signals_along,
+    state_layout,
+    vector_field,
+)
+from .layout import REFERENCE_FIELDS, REFERENCE_SIZE, StateLayout
+from .reference import evaluate_signals, signal_bank
+from .results import Result
+from .scenario import Scenario
+
+STATUS_NAMES = {dop853.FINISHED: "finished", dop853.DIVERGED: "diverged", dop853.FAILED: "failed"}
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Raw integrator output: sampled states and how the integration ended."""
+
+    times: np.ndarray  # (T,) samples actually reached
+    states: np.ndarray  # (T, n)
+    status: int
+    t_stop: float
+    bad_component: int
+    nfev: int
+    accepted: int
+    rejected: int
+    wall_s: float
+
+
+def integrate_compiled(
+    fleet: FleetArrays, y0: np.ndarray, times: np.ndarray, rtol: float, atol: float, bound: float
+) -> Trajectory:
+    """Integrate with the compiled DOP853 port from ``times[0]`` to ``times[-1]``."""
+    states = np.empty((times.size, y0.size))
+    start = time.perf_counter()
+    status, t_stop, bad, count, nfev, accepted, rejected = dop853.integrate(
+        fleet, y0, float(times[0]), float(times[-1]), times, rtol, atol, bound, states
+    )
+    wall = time.perf_counter() - start
+    return Trajectory(times[:count], states[:count], status, t_stop, bad, nfev, accepted, rejected, wall)
+
+
+def integrate_scipy(
+    fleet: FleetArrays, y0: np.ndarray, times: np.ndarray, rtol: float, atol: float, bound: float
+) -> Trajectory:
+    """Integrate with SciPy's DOP853, stepping as ``solve_ivp`` does and sampling its dense output."""
+    start = time.perf_counter()
+    solver = DOP853(vector_field(fleet, y0.size), times[0], y0, times[-1], rtol=rtol, atol=atol)
+    samples: list[np.ndarray] = []
+    taken = 0
+    accepted = 0
+    dense_evaluations = 0
+    status, bad = dop853.FINISHED, -1
+    while solver.status == "running":
+        solver.step()
+        if solver.status == "failed":
+            status = dop853.FAILED
+            break
+        accepted += 1
+        reached = int(np.searchsorted(times, solver.t, side="right"))
+        if reached > taken:
+            samples.append(np.atleast_2d(solver.dense_output()(times[taken:reached]).T))
+            dense_evaluations += 1
+            taken = reached
+        past = np.flatnonzero(~(np.abs(solver.y) <= bound))
+        if past.size:
+            status, bad = dop853.DIVERGED, int(past[0])
+            break
+    wall = time.perf_counter() - start
+    states = np.concatenate(samples) if samples else np.empty((0, y0.size))
+    nfev = solver.nfev + 1  # + the evaluation at t0 made by the solver's constructor
+    attempts = (solver.nfev - 1 - 3 * dense_evaluations) // 12
+    return Trajectory(
+        times[:taken], states, status, float(solver.t), bad, nfev, accepted, attempts - accepted, wall
+    )
+
+
+ENGINES = {"compiled": integrate_compiled, "scipy": integrate_scipy}
+
+
+def simulate(scenario: Scenario, engine: str | None = None) -> Result:
+    """Simulate a scenario and return its sampled trajectories (see :mod:`leaderfollower.results`).
+
+    ``engine`` overrides ``scenario.solver.engine``. A run that diverges or whose step size
+    underflows returns what was computed up to then, with ``status`` and ``message`` saying why.
+    """
+    engine = engine or scenario.solver.engine
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r} (expected one of {', '.join(ENGINES)})")
+    fleet = fleet_arrays(scenario)
+    trajectory = ENGINES[engine](
+        fleet,
+        initial_state(scenario),
+        scenario.sample_times,
+        scenario.solver.rtol,
+        scenario.solver.atol,
+        scenario.solver.divergence_bound,
+    )
+    return build_result(scenario, fleet, trajectory, engine)
+
+
+def failure_message(scenario: Scenario, layout: StateLayout, trajectory: Trajectory) -> str:
+    """One line saying why a run stopped early, naming the time and the robot."""
+    if trajectory.status == dop853.FINISHED:
+        return ""
+    when = f"t = {trajectory.t_stop:.6g} s"
+    if trajectory.status == dop853.FAILED:
+        return f"integration failed at {when}: the step size fell below the spacing of floating-point times"
+    index = trajectory.bad_component
+    robot = layout.robot_of(index)
+    if index < 0:
+        return f"diverged at {when}"
+    if robot < 0:
+        where = f"the reference's {REFERENCE_FIELDS[index]}"
+    else:
+        field = layout.fields[(index - REFERENCE_SIZE) % layout.stride]
+        where = f"robot '{scenario.robots[robot].name}' ({field})"
+    bound = scenario.solver.divergence_bound
+    return f"diverged at {when}: the state of {where} is not finite or exceeds {bound:g}"
+
+
+def build_result(scenario: Scenario, fleet: FleetArrays, trajectory: Trajectory, engine: str) -> Result:
+    """Turn sampled states into the arrays of the results contract."""
+    layout = state_layout(scenario)
+    times, states = trajectory.times, trajectory.states
+    signals = signals_along(times, states, fleet)
+    velocities = evaluate_signals(signal_bank(scenario.reference, scenario.excitation), times)
+    reference = np.column_stack([states[:, :REFERENCE_SIZE], velocities[:, 0, 0], velocities[:, 1, 0]])
+    n = len(scenario.robots)
+    theta_hat = (
+        layout.get_estimates(states).copy() if layout.has("m1_hat") else np.full((times.size, n, 3), np.nan)
+    )
+    return Result(
+        scenario_name=scenario.name,
+        controller=scenario.controller,
+        t=times.copy(),
+        names=np.array(scenario.names, dtype=str),
+        leaders=np.array([robot.leader for robot in scenario.robots], dtype=str),
+        x=layout.get(states, "x").copy(),
+        y=layout.get(states, "y").copy(),
+        theta=layout.get(states, "theta").copy(),
+        v=signals[:, :, ETA].copy(),
+        omega=signals[:, :, ETA + 1].copy(),
+        rho=layout.get(states, "rho").copy(),
+        e=signals[:, :, E : E + 3].copy(),
+        eta_tilde=signals[:, :, ETA_TILDE : ETA_TILDE + 2].copy(),
+        tau=signals[:, :, TAU : TAU + 2].copy(),
+        theta_hat=theta_hat,
+        reference=reference,
+        params=fleet.params.copy(),
+        status=STATUS_NAMES[trajectory.status],
+        message=failure_message(scenario, layout, trajectory),
+        solver={
+            "engine": engine,
+            "method": "DOP853",
+            "rtol": scenario.solver.rtol,
+            "atol": scenario.solver.atol,
+            "nfev": int(trajectory.nfev),
+            "accepted": int(trajectory.accepted),
+            "rejected": int(trajectory.rejected),
+            "wall_s": float(trajectory.wall_s),
+        },
+    )

@@ -1,0 +1,93 @@
+"""Shared helpers of the test suite: bundled scenarios, random fleets, the plain oracle's adapter."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from leaderfollower import load_scenario
+from leaderfollower.bundled import bundled_scenario
+from leaderfollower.scenario import (
+    ExpressionReference,
+    Gains,
+    InitialState,
+    Params,
+    Robot,
+    Scenario,
+)
+from plain_model import PlainFleet
+
+# Reference velocities and p(t) written out by hand with their hand-derived derivatives, so that
+# the plain oracle does not share the package's expression compiler.
+PE_REFERENCE = ExpressionReference(v="1 + 0.5*sin(0.2*t)", omega="0.5*sin(0.3*t)")
+
+
+def pe_by_hand(t: float) -> tuple[float, float, float, float]:
+    return 1 + 0.5 * np.sin(0.2 * t), 0.5 * np.sin(0.3 * t), 0.1 * np.cos(0.2 * t), 0.15 * np.cos(0.3 * t)
+
+
+def vanishing_by_hand(t: float) -> tuple[float, float, float, float]:
+    v, w = (1 + 100 * t) ** -0.5, (1 + 200 * t) ** -0.5  # v̇ = -50 v³, ω̇ = -100 ω³, v(0) = ω(0) = 1
+    return v, w, -50 * v**3, -100 * w**3
+
+
+def p_by_hand(t: float) -> tuple[float, float]:
+    return 20 * np.sin(0.5 * t), 10 * np.cos(0.5 * t)
+
+
+def plain_fleet(scenario: Scenario, reference=pe_by_hand, excitation=p_by_hand) -> PlainFleet:
+    """The plain oracle's description of a scenario (reference and p given by hand)."""
+    return PlainFleet(
+        controller=scenario.controller,
+        parents=[int(p) for p in scenario.tree.parents],
+        offsets=np.array([r.offset for r in scenario.robots]),
+        params=np.array([r.params.as_array() for r in scenario.robots]),
+        gains=np.array([r.gains.as_array() for r in scenario.robots]),
+        F_threshold=scenario.excitation.F_threshold,
+        reference=reference,
+        excitation=excitation,
+    )
+
+
+def random_tree_scenario(
+    controller: str, robots: int = 7, seed: int = 3, reference=PE_REFERENCE, duration: float = 20.0
+) -> Scenario:
+    """A random spanning tree listed in a shuffled (non-topological) order, random parameters."""
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(robots)  # order[k] joins the tree k-th: its leader joined before it
+    names = [f"robot{i}" for i in range(robots)]
+    leaders = {}
+    for k, i in enumerate(order):
+        leaders[i] = "reference" if k == 0 or rng.random() < 0.2 else names[order[rng.integers(0, k)]]
+    fleet = []
+    for i in range(robots):
+        m1 = rng.uniform(0.4, 1.2)
+        fleet.append(Robot(
+            name=names[i],
+            leader=leaders[i],
+            initial=InitialState(*rng.uniform(-3, 3, 2), rng.uniform(-1, 1), *rng.uniform(-0.3, 0.3, 2)),
+            offset=tuple(rng.uniform(-1.5, 1.5, 2)),
+            params=Params(m1=m1, m2=rng.uniform(-0.9, 0.9) * m1, c=rng.uniform(-0.5, 0.5)),
+            gains=Gains(*rng.uniform(0.5, 2.0, 3), rng.uniform(5, 20), rng.uniform(1, 10)),
+            estimate0=tuple(rng.uniform(-0.5, 0.5, 3)),
+            B=((1.0, 0.3), (-0.2, 0.8)),
+            rho0=rng.uniform(0.2, 1.5),
+        ))  # fmt: skip
+    return Scenario(name=f"random-{controller}", duration=duration, controller=controller,
+                    reference=reference, robots=tuple(fleet))
+
+
+@pytest.fixture(scope="session")
+def paper():
+    """Load a bundled scenario by name, optionally with other solver settings."""
+
+    def load(name: str, **solver) -> Scenario:
+        scenario = load_scenario(bundled_scenario(name))
+        if solver:
+            scenario = dataclasses.replace(scenario, solver=dataclasses.replace(scenario.solver, **solver))
+        return scenario
+
+    return load
+

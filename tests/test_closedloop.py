@@ -1,0 +1,102 @@
+"""The compiled vector field agrees with the plain oracle of tests/plain_model.py."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from conftest import p_by_hand, pe_by_hand, plain_fleet, random_tree_scenario, vanishing_by_hand
+
+from leaderfollower.closedloop import (
+    E,
+    E_DOT,
+    ETA_STAR,
+    ETA_STAR_DOT,
+    ETA_TILDE,
+    SIGNAL_COLUMNS,
+    U,
+    fleet_arrays,
+    fleet_rhs,
+    initial_state,
+    state_layout,
+)
+from leaderfollower.scenario import VanishingReference
+from plain_model import plain_signals, plain_vector_field
+
+CONTROLLERS = ("kinematic", "dynamic", "adaptive")
+
+
+def random_states(scenario, rng, count):
+    """States spread around the initial state, so that errors, velocities and ρ all vary."""
+    y0 = initial_state(scenario)
+    layout = state_layout(scenario)
+    for _ in range(count):
+        y = y0 + rng.normal(scale=1.0, size=y0.size)
+        blocks = layout.blocks(y)
+        if layout.has("rho"):
+            blocks[:, layout.fields.index("rho")] = rng.uniform(0.0, 1.5, blocks.shape[0])
+        yield rng.uniform(0.0, 30.0), y
+
+
+def compiled(scenario, t, y):
+    fleet = fleet_arrays(scenario)
+    dy = np.empty_like(y)
+    signals = np.empty((len(scenario.robots), SIGNAL_COLUMNS))
+    fleet_rhs(t, y, fleet, dy, signals)
+    return dy, signals
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+@pytest.mark.parametrize("reference", ["pe", "vanishing"])
+def test_vector_field_agrees_with_plain_oracle_at_random_states(controller, reference):
+    scenario = random_tree_scenario(controller)
+    by_hand = pe_by_hand
+    if reference == "vanishing":
+        scenario = dataclasses.replace(scenario, reference=VanishingReference(a=50, b=100, v0=1, omega0=1))
+        by_hand = vanishing_by_hand
+    oracle = plain_fleet(scenario, by_hand, p_by_hand)
+    rng = np.random.default_rng(11)
+    for t, y in random_states(scenario, rng, 25):
+        dy, signals = compiled(scenario, t, y)
+        expected = plain_vector_field(t, y, oracle)
+        # Both are float64 evaluations of the same formulas in a different order: 1e-9 leaves
+        # room for rounding (and the sinc series switch) and catches any wrong term.
+        np.testing.assert_allclose(dy, expected, rtol=1e-9, atol=1e-9)
+        plain = plain_signals(t, y, oracle)
+        for column, key, width in ((E, "e", 3), (E_DOT, "e_dot", 3), (ETA_STAR, "eta_star", 2),
+                                   (ETA_STAR_DOT, "eta_star_dot", 2), (ETA_TILDE, "eta_tilde", 2), (U, "u", 2)):
+            np.testing.assert_allclose(signals[:, column : column + width], plain[key], rtol=1e-9, atol=1e-9,
+                                       err_msg=key)
+
+
+def test_oracle_agreement_is_sensitive_to_a_wrong_parameter():
+    """The comparison above can fail: one robot's Coriolis coefficient changed by 1e-3 shows."""
+    scenario = random_tree_scenario("adaptive")
+    oracle = plain_fleet(scenario)
+    params = oracle.params.copy()
+    params[3, 2] += 1e-3
+    wrong = dataclasses.replace(oracle, params=params)
+    t, y = next(random_states(scenario, np.random.default_rng(5), 1))
+    dy, _ = compiled(scenario, t, y)
+    assert not np.allclose(dy, plain_vector_field(t, y, wrong), rtol=1e-9, atol=1e-9)
+
+
+def test_adaptive_lyapunov_derivative_is_minus_kd_eta_tilde_squared():
+    """V = η̃ᵀMη̃/2 + |Θ̃|²/(2γ) has V̇ = -k_d |η̃|² exactly (24)-(26), robot by robot."""
+    scenario = random_tree_scenario("adaptive", robots=6, seed=8)
+    layout = state_layout(scenario)
+    rng = np.random.default_rng(2)
+    for t, y in random_states(scenario, rng, 10):
+        dy, signals = compiled(scenario, t, y)
+        # η̇* at (t, y) is in the signal table; its value along the flow is what V̇ needs.
+        blocks, rates = layout.blocks(y), layout.blocks(dy)
+        for i, robot in enumerate(scenario.robots):
+            m1, m2 = robot.params.m1, robot.params.m2
+            M = np.array([[m1, m2], [m2, m1]])
+            eta_tilde = signals[i, ETA_TILDE : ETA_TILDE + 2]
+            eta_tilde_dot = rates[i, 3:5] - signals[i, ETA_STAR_DOT : ETA_STAR_DOT + 2]
+            theta_tilde = blocks[i, 6:9] - robot.params.as_array()
+            v_dot = eta_tilde @ M @ eta_tilde_dot + theta_tilde @ rates[i, 6:9] / robot.gains.gamma
+            expected = -robot.gains.kd * eta_tilde @ eta_tilde
+            assert v_dot == pytest.approx(expected, rel=1e-10, abs=1e-12)
