@@ -35,18 +35,13 @@ FINISHED, DIVERGED, FAILED = 0, 1, 2
 
 @njit(cache=True, nogil=True)
 def _rms(x: np.ndarray) -> float:
-    return np.sqrt(np.sum(x * x) / x.size)
+    """RMS norm as SciPy computes it: ``np.linalg.norm(x) / x.size ** 0.5``."""
+    return np.sqrt(np.dot(x, x)) / x.size**0.5
 
 
-@njit(cache=True, nogil=True)
-def _stage_state(K: np.ndarray, y: np.ndarray, s: int, h: float, out: np.ndarray) -> None:
-    """``out = y + (K[:s].T @ A[s, :s]) * h``: the state at which stage s is evaluated."""
-    n = y.size
-    for j in range(n):
-        acc = 0.0
-        for k in range(s):
-            acc += K[k, j] * A[s, k]
-        out[j] = y[j] + acc * h
+# SciPy forms every linear combination of stages with ``np.dot``; so does this port (Numba calls
+# the same BLAS), so that the two agree to the last bit and take the same accept/reject decisions
+# even where the vector field is discontinuous (F of eq (12) switching on and off).
 
 
 @njit(cache=True, nogil=True)
@@ -135,27 +130,17 @@ def integrate(
 
             K[0] = f
             for s in range(1, N_STAGES):
-                _stage_state(K, y, s, h, y_stage)
+                y_stage[:] = y + np.dot(K[:s].T, A[s, :s]) * h
                 fleet_rhs(t + C[s] * h, y_stage, fleet, K[s], signals)
-            for j in range(n):
-                acc = 0.0
-                for k in range(N_STAGES):
-                    acc += K[k, j] * B[k]
-                y_new[j] = y[j] + h * acc
+            y_new[:] = y + h * np.dot(K[:N_STAGES].T, B)
             fleet_rhs(t + h, y_new, fleet, K[N_STAGES], signals)
             nfev += N_STAGES
 
-            for j in range(n):
-                scale[j] = atol + max(abs(y[j]), abs(y_new[j])) * rtol
-                a5 = 0.0
-                a3 = 0.0
-                for k in range(N_STAGES + 1):
-                    a5 += K[k, j] * E5[k]
-                    a3 += K[k, j] * E3[k]
-                err5[j] = a5 / scale[j]
-                err3[j] = a3 / scale[j]
-            e5 = np.sum(err5 * err5)
-            e3 = np.sum(err3 * err3)
+            scale[:] = atol + np.maximum(np.abs(y), np.abs(y_new)) * rtol
+            err5[:] = np.dot(K[: N_STAGES + 1].T, E5) / scale
+            err3[:] = np.dot(K[: N_STAGES + 1].T, E3) / scale
+            e5 = np.sqrt(np.dot(err5, err5)) ** 2
+            e3 = np.sqrt(np.dot(err3, err3)) ** 2
             if e5 == 0.0 and e3 == 0.0:
                 error_norm = 0.0
             else:
@@ -184,19 +169,14 @@ def integrate(
         if sample < n_out and t_out[sample] <= t_new:
             # Dense output of DOP853 (scipy's Dop853DenseOutput): three extra stages.
             for s in range(N_STAGES + 1, N_STAGES_EXTENDED):
-                _stage_state(K, y, s, h, y_stage)
+                y_stage[:] = y + np.dot(K[:s].T, A[s, :s]) * h
                 fleet_rhs(t + C[s] * h, y_stage, fleet, K[s], signals)
             nfev += N_STAGES_EXTENDED - N_STAGES - 1
-            for j in range(n):
-                delta = y_new[j] - y[j]
-                F[0, j] = delta
-                F[1, j] = h * K[0, j] - delta
-                F[2, j] = 2.0 * delta - h * (K[N_STAGES, j] + K[0, j])
-                for r in range(INTERPOLATOR_POWER - 3):
-                    acc = 0.0
-                    for k in range(N_STAGES_EXTENDED):
-                        acc += D[r, k] * K[k, j]
-                    F[3 + r, j] = h * acc
+            delta = y_new - y
+            F[0] = delta
+            F[1] = h * K[0] - delta
+            F[2] = 2.0 * delta - h * (K[N_STAGES] + K[0])
+            F[3:] = h * np.dot(D, K)
             while sample < n_out and t_out[sample] <= t_new:
                 x = (t_out[sample] - t) / h
                 for j in range(n):

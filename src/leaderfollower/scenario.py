@@ -169,7 +169,7 @@ class Params:
             _set(self, name, _finite(name, getattr(self, name)))
         if not self.m1 > abs(self.m2):
             raise ScenarioError(
-                "m1",
+                "",
                 f"expected M = [[m1, m2], [m2, m1]] positive definite (m1 > |m2|), "
                 f"got m1 = {self.m1}, m2 = {self.m2}",
             )
@@ -234,7 +234,7 @@ class Robot:
             raise ScenarioError("leader", f"expected a robot name or '{REFERENCE}'")
         _set(self, "offset", _vector("offset", self.offset, 2))
         _set(self, "estimate0", _vector("estimate0", self.estimate0, 3))
-        if isinstance(self.B, (str, bytes)) or len(self.B) != 2:
+        if isinstance(self.B, (str, bytes)) or not isinstance(self.B, (Sequence, np.ndarray)) or len(self.B) != 2:
             raise ScenarioError("B", "expected a 2x2 matrix [[b11, b12], [b21, b22]]")
         rows = tuple(_vector(f"B[{k}]", row, 2) for k, row in enumerate(self.B))
         _set(self, "B", rows)

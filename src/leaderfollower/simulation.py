@@ -91,10 +91,10 @@ def integrate_scipy(
             break
     wall = time.perf_counter() - start
     states = np.concatenate(samples) if samples else np.empty((0, y0.size))
-    nfev = solver.nfev + 1  # + the evaluation at t0 made by the solver's constructor
-    attempts = (solver.nfev - 1 - 3 * dense_evaluations) // 12
+    # nfev counts f(t0) and the initial-step probe, 12 per attempted step, 3 per dense output.
+    attempts = (solver.nfev - 2 - 3 * dense_evaluations) // 12
     return Trajectory(
-        times[:taken], states, status, float(solver.t), bad, nfev, accepted, attempts - accepted, wall
+        times[:taken], states, status, float(solver.t), bad, solver.nfev, accepted, attempts - accepted, wall
     )
 
 

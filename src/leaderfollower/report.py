@@ -1,0 +1,222 @@
+"""A static HTML index of the figures and run summaries, and the same summaries as terminal text.
+
+The summaries are the dicts of :meth:`leaderfollower.results.Result.summary`. All text placed in
+the page is escaped (scenario names and messages come from users); the page needs no external CSS
+or JavaScript.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+import os
+import tempfile
+import unicodedata
+from collections.abc import Mapping, Sequence
+from pathlib import Path, PurePosixPath
+from typing import Any
+from urllib.parse import quote
+
+from .plots import Figure
+
+DEFAULT_TITLE = "leaderfollower: reproduction of Maghenem, Loría & Panteley"
+MISSING = "—"
+"""Shown for a value that is ``None``: a robot that never settled, or a non-finite number."""
+
+_CSS = """
+body { font-family: system-ui, sans-serif; max-width: 1100px; margin: 2em auto; padding: 0 1em;
+       color: #222; line-height: 1.4; }
+h1 { font-size: 1.6em; } h2 { font-size: 1.25em; margin-top: 2em; border-bottom: 1px solid #ccc; }
+table { border-collapse: collapse; margin: 0.5em 0 1em; font-size: 0.92em; }
+th, td { border: 1px solid #ccc; padding: 0.25em 0.6em; }
+th { background: #f2f2f2; } td.num { text-align: right; font-variant-numeric: tabular-nums; }
+.status-finished { color: #1a7f37; } .status-diverged, .status-failed { color: #b42318; }
+.solver { font-size: 0.85em; color: #555; }
+figure { margin: 1.5em 0; } figure img { max-width: 100%; height: auto; border: 1px solid #eee; }
+figcaption { font-size: 0.9em; color: #333; margin-top: 0.3em; }
+.missing { color: #b42318; }
+"""
+
+
+def _fmt(value: Any) -> str:
+    """3 significant digits for numbers, ``—`` for None or non-finite, ``str`` otherwise."""
+    if value is None:
+        return MISSING
+    if isinstance(value, bool):
+        return str(value)
+    if isinstance(value, (int, float)):
+        if not math.isfinite(value):
+            return MISSING
+        return f"{value:.3g}"
+    return str(value)
+
+
+def _fmt_stat(value: Any) -> str:
+    """Solver statistics: integers in full, floats with 3 significant digits."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        return str(value)
+    return _fmt(value)
+
+
+def _is_adaptive(summary: Mapping[str, Any]) -> bool:
+    return summary.get("controller") == "adaptive"
+
+
+def _columns(summary: Mapping[str, Any]) -> list[tuple[str, str, bool]]:
+    """(header, key, numeric) of the per-robot table; final |Θ̃| only for the adaptive controller."""
+    columns = [
+        ("robot", "name", False),
+        ("leader", "leader", False),
+        ("final |e|", "final_e", True),
+        ("final |η̃|", "final_eta_tilde", True),
+    ]
+    if _is_adaptive(summary):
+        columns.append(("final |Θ̃|", "final_theta_tilde", True))
+    columns += [("peak |τ|", "peak_tau", True), ("settle time [s]", "settle_time", True)]
+    return columns
+
+
+def _rows(summary: Mapping[str, Any]) -> tuple[list[str], list[list[str]], list[bool]]:
+    columns = _columns(summary)
+    headers = [header for header, _, _ in columns]
+    numeric = [num for _, _, num in columns]
+    rows = [
+        [_fmt(robot.get(key)) if num else str(robot.get(key, "")) for _, key, num in columns]
+        for robot in summary.get("robots", [])
+    ]
+    return headers, rows, numeric
+
+
+# --------------------------------------------------------------------------------------------
+# Terminal
+
+
+def _width(text: str) -> int:
+    """Display width, not counting combining characters (the tilde of ``η̃``)."""
+    return sum(0 if unicodedata.combining(ch) else 1 for ch in text)
+
+
+def _pad(text: str, width: int, right: bool) -> str:
+    fill = " " * (width - _width(text))
+    return fill + text if right else text + fill
+
+
+def format_summary_table(summary: Mapping[str, Any]) -> str:
+    """The per-robot table of a :meth:`Result.summary` as plain text: a header, a rule, one row per
+    robot (``—`` for a robot that never settled). No trailing newline."""
+    headers, rows, numeric = _rows(summary)
+    widths = [max([_width(h)] + [_width(row[j]) for row in rows]) for j, h in enumerate(headers)]
+    lines = ["  ".join(_pad(h, w, num) for h, w, num in zip(headers, widths, numeric, strict=True)).rstrip()]
+    lines.append("  ".join("-" * w for w in widths))
+    for row in rows:
+        lines.append("  ".join(_pad(c, w, num) for c, w, num in zip(row, widths, numeric, strict=True)).rstrip())
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------------
+# HTML
+
+
+def _e(value: Any) -> str:
+    return html.escape(str(value), quote=True)
+
+
+def _relative(outdir: Path, filename: str) -> str:
+    """``filename`` as a POSIX path relative to ``outdir`` (absolute paths are made relative)."""
+    path = Path(filename)
+    if path.is_absolute():
+        path = Path(os.path.relpath(path, outdir))
+    return PurePosixPath(*path.parts).as_posix()
+
+
+def _summary_html(key: str, summary: Mapping[str, Any]) -> str:
+    status = str(summary.get("status", ""))
+    parts = [f'<section class="run">\n<h2>{_e(key)}</h2>']
+    facts = [
+        f"scenario <strong>{_e(summary.get('scenario', key))}</strong>",
+        f"controller <strong>{_e(summary.get('controller', ''))}</strong>",
+        f'status <strong class="status-{_e(status)}">{_e(status)}</strong>',
+        f"t<sub>final</sub> = {_e(_fmt(summary.get('t_final')))} s",
+        f"settled: |e| &lt; {_e(_fmt(summary.get('settle_tolerance')))}",
+    ]
+    parts.append("<p>" + " · ".join(facts) + "</p>")
+    if summary.get("message"):
+        parts.append(f'<p class="message">{_e(summary["message"])}</p>')
+    headers, rows, numeric = _rows(summary)
+    table = ["<table>", "<thead><tr>" + "".join(f"<th>{_e(h)}</th>" for h in headers) + "</tr></thead>",
+             "<tbody>"]  # fmt: skip
+    for row in rows:
+        cells = "".join(
+            f'<td class="num">{_e(c)}</td>' if num else f"<td>{_e(c)}</td>" for c, num in zip(row, numeric, strict=True)
+        )
+        table.append(f"<tr>{cells}</tr>")
+    table += ["</tbody>", "</table>"]
+    parts.append("\n".join(table))
+    solver = summary.get("solver") or {}
+    if solver:
+        stats = ", ".join(f"{_e(k)} = {_e(_fmt_stat(v))}" for k, v in solver.items())
+        parts.append(f'<p class="solver">solver: {stats}</p>')
+    parts.append("</section>")
+    return "\n".join(parts)
+
+
+def _figure_html(outdir: Path, figure: Figure) -> str:
+    relative = _relative(outdir, figure.filename)
+    caption = f"<figcaption>{_e(figure.caption)}</figcaption>"
+    if not (outdir / relative).is_file():
+        return (f"<figure>\n<p class=\"missing\">missing figure file: {_e(relative)}</p>\n"
+                f"{caption}\n</figure>")  # fmt: skip
+    src = _e(quote(relative))
+    alt = _e(figure.caption)
+    return f'<figure>\n<img src="{src}" alt="{alt}" loading="lazy">\n{caption}\n</figure>'
+
+
+def render_index(
+    outdir: Path,
+    figures: Sequence[Figure],
+    summaries: Mapping[str, Mapping[str, Any]],
+    title: str = DEFAULT_TITLE,
+) -> str:
+    """The HTML text of :func:`write_index` (image paths are checked against ``outdir``)."""
+    outdir = Path(outdir)
+    body = [f"<h1>{_e(title)}</h1>"]
+    body += [_summary_html(key, summary) for key, summary in summaries.items()]
+    if figures:
+        body.append('<section class="figures">\n<h2>Figures</h2>')
+        body += [_figure_html(outdir, figure) for figure in figures]
+        body.append("</section>")
+    return (
+        '<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
+        f'<meta name="viewport" content="width=device-width, initial-scale=1">\n'
+        f"<title>{_e(title)}</title>\n<style>{_CSS}</style>\n</head>\n<body>\n"
+        + "\n".join(body)
+        + "\n</body>\n</html>\n"
+    )
+
+
+def write_index(
+    outdir: Path,
+    figures: Sequence[Figure],
+    summaries: Mapping[str, Mapping[str, Any]],
+    title: str = DEFAULT_TITLE,
+) -> Path:
+    """Write ``outdir/index.html`` atomically and return its path.
+
+    ``figures[k].filename`` is taken relative to ``outdir`` (subfolders allowed; an absolute path is
+    made relative); a figure whose file does not exist is listed as missing instead of as an image.
+    ``summaries`` maps a heading (normally the scenario name) to a :meth:`Result.summary` dict.
+    """
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    text = render_index(outdir, figures, summaries, title)
+    target = outdir / "index.html"
+    fd, temp = tempfile.mkstemp(dir=outdir, prefix=".index-", suffix=".html.partial")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as stream:
+            stream.write(text)
+        os.chmod(temp, 0o644)  # mkstemp makes it private; the page is meant to be read
+        os.replace(temp, target)
+    except BaseException:
+        Path(temp).unlink(missing_ok=True)
+        raise
+    return target

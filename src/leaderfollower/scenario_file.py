@@ -1,0 +1,512 @@
+"""Scenario files: TOML text in, a validated :class:`~leaderfollower.scenario.Scenario` out.
+
+This module checks the STRUCTURE and TYPES of a scenario file (which tables and keys exist, and
+whether a value is a number, a string, a list or a table); the dataclasses of
+:mod:`leaderfollower.scenario` check the VALUES. Whatever goes wrong (an unreadable file, a TOML
+syntax error, an unknown key, a wrong type, a value out of range) surfaces as ONE
+:class:`~leaderfollower.errors.ScenarioError` whose one-line message names the file, the field
+path in TOML names (``robots[2].gains.kx``) and what was expected, so the command line can print
+it without a traceback.
+
+A robot's ``params`` and ``gains`` are merged key by key over ``[defaults]``; keys given nowhere
+take the dataclass defaults, which are the paper's values. A robot's ``rho0`` defaults to
+``defaults.rho0``, else to ``excitation.rho0``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import os
+import tomllib
+import warnings
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numpy as np
+
+from .errors import ScenarioError
+from .scenario import (
+    Excitation,
+    ExpressionReference,
+    Gains,
+    InitialState,
+    MonteCarlo,
+    Output,
+    Params,
+    Reference,
+    Robot,
+    Scenario,
+    SetpointReference,
+    Solver,
+    TableReference,
+    VanishingReference,
+)
+
+__all__ = ["load_scenario", "scenario_from_dict", "with_overrides"]
+
+T = TypeVar("T")
+
+TOP_KEYS = (
+    "name",
+    "duration",
+    "controller",
+    "output",
+    "solver",
+    "reference",
+    "excitation",
+    "defaults",
+    "robots",
+    "montecarlo",
+)
+OUTPUT_KEYS = ("dt",)
+SOLVER_KEYS = ("rtol", "atol", "engine", "divergence_bound")
+EXCITATION_KEYS = ("p", "rho0", "F_threshold")
+MONTECARLO_KEYS = ("runs", "seed", "position_spread", "heading_spread")
+REFERENCE_KEYS = {
+    "expression": ("v", "omega"),
+    "vanishing": ("a", "b", "v0", "omega0"),
+    "setpoint": (),
+    "table": ("file",),
+}
+ROBOT_KEYS = ("name", "leader", "offset", "initial", "params", "gains", "estimate0", "B", "rho0")
+DEFAULT_KEYS = ("params", "gains", "estimate0", "B", "rho0")
+INITIAL_KEYS = ("x", "y", "theta", "v", "omega")
+PARAM_KEYS = ("m1", "m2", "c")
+GAIN_KEYS = ("kx", "ky", "ktheta", "kd", "gamma")
+
+_MISSING = object()
+
+
+# --- public API ----------------------------------------------------------------------------------
+
+
+def load_scenario(path: str | os.PathLike[str]) -> Scenario:
+    """Read a TOML scenario file; any problem is one :class:`ScenarioError` naming the file.
+
+    A table reference's CSV file is looked up relative to the scenario file's folder.
+    """
+    source = os.fspath(path)
+    file = Path(source)
+    try:
+        raw = file.read_bytes()
+    except IsADirectoryError:
+        raise ScenarioError("", "cannot read the scenario: it is a directory", source) from None
+    except FileNotFoundError:
+        raise ScenarioError("", "cannot read the scenario: no such file", source) from None
+    except OSError as error:
+        reason = error.strerror or type(error).__name__
+        raise ScenarioError("", f"cannot read the scenario: {_one_line(reason)}", source) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise ScenarioError(
+            "", f"cannot read the scenario: not UTF-8 text (byte {error.start})", source
+        ) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise ScenarioError("", f"invalid TOML: {_one_line(str(error))}", source) from None
+    except RecursionError:
+        raise ScenarioError("", "invalid TOML: values nested too deeply", source) from None
+    return scenario_from_dict(data, source=source, base_dir=file.parent)
+
+
+def scenario_from_dict(
+    data: Mapping[str, Any], source: str = "<dict>", base_dir: Path | None = None
+) -> Scenario:
+    """Build a :class:`Scenario` from parsed TOML (nested dicts and lists).
+
+    ``source`` names the origin in error messages; ``base_dir`` is where a table reference's
+    relative ``file`` is looked up (the current folder when None).
+    """
+    try:
+        return _build(data, Path.cwd() if base_dir is None else Path(base_dir))
+    except ScenarioError as error:
+        raise error.in_file(source) from None
+
+
+def with_overrides(scenario: Scenario, **changes: Any) -> Scenario:
+    """A copy of ``scenario`` with some top-level fields replaced, validated again."""
+    return dataclasses.replace(scenario, **changes)
+
+
+# --- structure and type checks -------------------------------------------------------------------
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split())
+
+
+def _describe(value: Any) -> str:
+    """A short, one-line description of a TOML value for error messages."""
+    if isinstance(value, bool):
+        return f"the boolean {'true' if value else 'false'}"
+    if isinstance(value, Mapping):
+        return "a table"
+    if isinstance(value, list):
+        return f"an array of {len(value)} item{'' if len(value) == 1 else 's'}"
+    if isinstance(value, str):
+        text = repr(value)
+        text = text if len(text) <= 60 else text[:57] + "...'"
+        return f"the string {text}"
+    text = _one_line(repr(value))
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def _table(value: Any, path: str, what: str = "a table") -> dict[str, Any]:
+    if not isinstance(value, Mapping):
+        raise ScenarioError(path, f"expected {what}, got {_describe(value)}")
+    for key in value:
+        if not isinstance(key, str):
+            raise ScenarioError(path, f"expected string keys, got {_describe(key)}")
+    return dict(value)
+
+
+def _check_keys(
+    table: Mapping[str, Any], path: str, allowed: tuple[str, ...], required: tuple[str, ...] = ()
+) -> None:
+    """Reject unknown keys, then missing required ones (in the order of ``allowed``)."""
+    for key in table:
+        if key not in allowed:
+            where = "" if path else "top-level "
+            raise ScenarioError(
+                path,
+                f"unknown {where}key '{key}' (expected one of: {', '.join(allowed)})",
+            )
+    for key in required:
+        if key not in table:
+            raise ScenarioError(_join(path, key), "missing required key")
+
+
+def _number(value: Any, path: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ScenarioError(path, f"expected a number, got {_describe(value)}")
+    try:
+        return float(value)
+    except OverflowError:
+        raise ScenarioError(path, "expected a finite number, got an integer too large") from None
+
+
+def _whole(value: Any, path: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ScenarioError(path, f"expected a whole number, got {_describe(value)}")
+    return value
+
+
+def _string(value: Any, path: str, what: str = "a string") -> str:
+    if not isinstance(value, str):
+        raise ScenarioError(path, f"expected {what}, got {_describe(value)}")
+    return value
+
+
+def _expression_text(value: Any, path: str) -> str:
+    return _string(value, path, 'an expression of t as a string, e.g. "0.5*sin(0.3*t)"')
+
+
+def _numbers(value: Any, path: str, size: int) -> tuple[float, ...]:
+    what = f"a list of {size} numbers"
+    if not isinstance(value, list):
+        raise ScenarioError(path, f"expected {what}, got {_describe(value)}")
+    if len(value) != size:
+        raise ScenarioError(path, f"expected {what}, got {len(value)} item{'s' * (len(value) != 1)}")
+    return tuple(_number(item, f"{path}[{k}]") for k, item in enumerate(value))
+
+
+def _matrix2(value: Any, path: str) -> tuple[tuple[float, ...], ...]:
+    what = "a 2x2 matrix [[b11, b12], [b21, b22]]"
+    if not isinstance(value, list) or len(value) != 2:
+        raise ScenarioError(path, f"expected {what}, got {_describe(value)}")
+    rows = []
+    for k, row in enumerate(value):
+        if not isinstance(row, list) or len(row) != 2:
+            raise ScenarioError(f"{path}[{k}]", f"expected a row of 2 numbers in {what}, "
+                                                f"got {_describe(row)}")
+        rows.append(tuple(_number(item, f"{path}[{k}][{j}]") for j, item in enumerate(row)))
+    return tuple(rows)
+
+
+def _number_table(value: Any, path: str, keys: tuple[str, ...]) -> dict[str, float]:
+    """A table whose keys are all optional numbers, e.g. ``params`` or ``gains``."""
+    table = _table(value, path, f"a table with keys among {', '.join(keys)}")
+    _check_keys(table, path, keys)
+    return {key: _number(item, _join(path, key)) for key, item in table.items()}
+
+
+def _make(cls: Callable[..., T], prefix: str, **kwargs: Any) -> T:
+    """Build a dataclass, putting ``prefix`` before the field path of any error it raises."""
+    try:
+        return cls(**kwargs)
+    except ScenarioError as error:
+        raise error.within(prefix) from None
+
+
+def _section(data: Mapping[str, Any], key: str) -> dict[str, Any] | None:
+    """An optional top-level table, or None when it is absent."""
+    if key not in data:
+        return None
+    return _table(data[key], key, f"a table [{key}]")
+
+
+# --- sections ------------------------------------------------------------------------------------
+
+
+def _output(data: Mapping[str, Any]) -> Output:
+    table = _section(data, "output")
+    if table is None:
+        return Output()
+    _check_keys(table, "output", OUTPUT_KEYS)
+    values = {key: _number(item, f"output.{key}") for key, item in table.items()}
+    return _make(Output, "output", **values)
+
+
+def _solver(data: Mapping[str, Any]) -> Solver:
+    table = _section(data, "solver")
+    if table is None:
+        return Solver()
+    _check_keys(table, "solver", SOLVER_KEYS)
+    values: dict[str, Any] = {}
+    for key, item in table.items():
+        if key == "engine":
+            values[key] = _string(item, "solver.engine")
+        else:
+            values[key] = _number(item, f"solver.{key}")
+    return _make(Solver, "solver", **values)
+
+
+def _excitation(data: Mapping[str, Any]) -> Excitation:
+    table = _section(data, "excitation")
+    if table is None:
+        return Excitation()
+    _check_keys(table, "excitation", EXCITATION_KEYS)
+    values: dict[str, Any] = {}
+    for key, item in table.items():
+        if key == "p":
+            values[key] = _expression_text(item, "excitation.p")
+        else:
+            values[key] = _number(item, f"excitation.{key}")
+    return _make(Excitation, "excitation", **values)
+
+
+def _montecarlo(data: Mapping[str, Any]) -> MonteCarlo | None:
+    table = _section(data, "montecarlo")
+    if table is None:
+        return None
+    _check_keys(table, "montecarlo", MONTECARLO_KEYS)
+    values: dict[str, Any] = {}
+    for key, item in table.items():
+        if key in ("runs", "seed"):
+            values[key] = _whole(item, f"montecarlo.{key}")
+        else:
+            values[key] = _number(item, f"montecarlo.{key}")
+    return _make(MonteCarlo, "montecarlo", **values)
+
+
+def _reference(data: Mapping[str, Any], base_dir: Path) -> Reference:
+    if "reference" not in data:
+        raise ScenarioError("reference", "missing required table [reference]")
+    table = _table(data["reference"], "reference", "a table [reference]")
+    if "kind" not in table:
+        raise ScenarioError(
+            "reference.kind", f"missing required key (one of: {', '.join(REFERENCE_KEYS)})"
+        )
+    kind = _string(table["kind"], "reference.kind")
+    if kind not in REFERENCE_KEYS:
+        raise ScenarioError(
+            "reference.kind", f"expected one of {', '.join(REFERENCE_KEYS)}, got {kind!r}"
+        )
+    keys = REFERENCE_KEYS[kind]
+    for key in table:
+        if key not in ("kind", *keys, "start"):
+            raise ScenarioError(
+                "reference",
+                f"unknown key '{key}' for kind '{kind}' "
+                f"(expected one of: {', '.join(('kind', *keys, 'start'))})",
+            )
+    for key in keys:
+        if key not in table:
+            raise ScenarioError(f"reference.{key}", f"missing required key for kind '{kind}'")
+    start: dict[str, Any] = {}
+    if "start" in table:
+        start["start"] = _numbers(table["start"], "reference.start", 3)
+    if kind == "expression":
+        v = _expression_text(table["v"], "reference.v")
+        omega = _expression_text(table["omega"], "reference.omega")
+        return _make(ExpressionReference, "reference", v=v, omega=omega, **start)
+    if kind == "vanishing":
+        values = {key: _number(table[key], f"reference.{key}") for key in keys}
+        return _make(VanishingReference, "reference", **values, **start)
+    if kind == "setpoint":
+        return _make(SetpointReference, "reference", **start)
+    name = _string(table["file"], "reference.file", "a CSV file name as a string")
+    file = Path(name)
+    if not file.is_absolute():
+        file = base_dir / file
+    t, v, omega = _read_table(file, name)
+    try:
+        return TableReference(t=t, v=v, omega=omega, source=str(file), **start)
+    except ScenarioError as error:
+        if error.field == "start":
+            raise error.within("reference") from None
+        raise ScenarioError(
+            "reference.file", f"'{name}': column {error.field}: {error.message}"
+        ) from None
+
+
+def _read_table(file: Path, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Columns t, v, omega of a CSV file with an optional header line ``t,v,omega``."""
+    try:
+        text = file.read_text(encoding="utf-8")
+        lines = text.splitlines()
+        skip = 0
+        if lines:
+            try:
+                [float(cell) for cell in lines[0].split(",")]
+            except ValueError:
+                skip = 1
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            table = np.loadtxt(io.StringIO(text), delimiter=",", ndmin=2, skiprows=skip)
+    except FileNotFoundError:
+        raise ScenarioError("reference.file", f"cannot read '{name}': no such file") from None
+    except IsADirectoryError:
+        raise ScenarioError("reference.file", f"cannot read '{name}': it is a directory") from None
+    except UnicodeDecodeError:
+        raise ScenarioError("reference.file", f"cannot read '{name}': not UTF-8 text") from None
+    except Exception as error:  # noqa: BLE001 (any reader failure is bad input, in one line)
+        reason = _one_line(getattr(error, "strerror", None) or str(error)) or type(error).__name__
+        raise ScenarioError("reference.file", f"cannot read '{name}': {reason}") from None
+    if table.shape[0] == 0:
+        raise ScenarioError("reference.file", f"'{name}': expected rows t,v,omega, got no data")
+    if table.shape[1] != 3:
+        raise ScenarioError(
+            "reference.file", f"'{name}': expected 3 columns t,v,omega, got {table.shape[1]}"
+        )
+    return table[:, 0], table[:, 1], table[:, 2]
+
+
+# --- robots --------------------------------------------------------------------------------------
+
+
+def _robot_fields(table: Mapping[str, Any], path: str) -> dict[str, Any]:
+    """Type-check the keys a robot and ``[defaults]`` share (params and gains stay dicts)."""
+    fields: dict[str, Any] = {}
+    if "params" in table:
+        fields["params"] = _number_table(table["params"], _join(path, "params"), PARAM_KEYS)
+    if "gains" in table:
+        fields["gains"] = _number_table(table["gains"], _join(path, "gains"), GAIN_KEYS)
+    if "estimate0" in table:
+        fields["estimate0"] = _numbers(table["estimate0"], _join(path, "estimate0"), 3)
+    if "B" in table:
+        fields["B"] = _matrix2(table["B"], _join(path, "B"))
+    if "rho0" in table:
+        fields["rho0"] = _number(table["rho0"], _join(path, "rho0"))
+    return fields
+
+
+def _build_robot(
+    fields: Mapping[str, Any],
+    path: str,
+    name: str,
+    leader: str,
+    initial: InitialState,
+    offset: dict[str, Any],
+) -> Robot:
+    """A Robot from merged, type-checked fields; errors are reported under ``path``."""
+    params = _make(Params, _join(path, "params"), **fields.get("params", {}))
+    gains = _make(Gains, _join(path, "gains"), **fields.get("gains", {}))
+    extra = {key: fields[key] for key in ("estimate0", "B", "rho0") if key in fields}
+    return _make(
+        Robot,
+        path,
+        name=name,
+        leader=leader,
+        initial=initial,
+        params=params,
+        gains=gains,
+        **offset,
+        **extra,
+    )
+
+
+def _defaults(data: Mapping[str, Any], rho0: float) -> dict[str, Any]:
+    """``[defaults]``, type-checked and validated on its own so its errors name ``defaults.*``."""
+    table = _section(data, "defaults")
+    fields: dict[str, Any] = {"rho0": rho0}
+    if table is None:
+        return fields
+    _check_keys(table, "defaults", DEFAULT_KEYS)
+    fields.update(_robot_fields(table, "defaults"))
+    _build_robot(fields, "defaults", "defaults", "reference", InitialState(0.0, 0.0, 0.0), {})
+    return fields
+
+
+def _robots(data: Mapping[str, Any], defaults: Mapping[str, Any]) -> tuple[Robot, ...]:
+    if "robots" not in data:
+        raise ScenarioError("robots", "missing required array of tables [[robots]]")
+    items = data["robots"]
+    if not isinstance(items, list):
+        raise ScenarioError(
+            "robots", f"expected an array of tables [[robots]], got {_describe(items)}"
+        )
+    robots = []
+    for i, item in enumerate(items):
+        path = f"robots[{i}]"
+        table = _table(item, path, "a table (one [[robots]] entry)")
+        _check_keys(table, path, ROBOT_KEYS, required=("name", "leader", "initial"))
+        name = _string(table["name"], f"{path}.name", "a robot name as a string")
+        leader = _string(table["leader"], f"{path}.leader", "a robot name or 'reference'")
+        initial_table = _table(
+            table["initial"], f"{path}.initial", "a table { x, y, theta } (v, omega optional)"
+        )
+        _check_keys(initial_table, f"{path}.initial", INITIAL_KEYS, required=("x", "y", "theta"))
+        initial_values = {
+            key: _number(value, f"{path}.initial.{key}") for key, value in initial_table.items()
+        }
+        initial = _make(InitialState, f"{path}.initial", **initial_values)
+        offset = {}
+        if "offset" in table:
+            offset["offset"] = _numbers(table["offset"], f"{path}.offset", 2)
+        own = _robot_fields(table, path)
+        fields = dict(defaults)
+        for key, value in own.items():
+            if key in ("params", "gains"):
+                fields[key] = {**defaults.get(key, {}), **value}
+            else:
+                fields[key] = value
+        robots.append(_build_robot(fields, path, name, leader, initial, offset))
+    return tuple(robots)
+
+
+# --- the whole file ------------------------------------------------------------------------------
+
+
+def _build(data: Any, base_dir: Path) -> Scenario:
+    data = _table(data, "", "a table of scenario keys")
+    _check_keys(data, "", TOP_KEYS, required=("name", "duration", "controller"))
+    name = _string(data["name"], "name", "a scenario name as a string")
+    duration = _number(data["duration"], "duration")
+    controller = _string(data["controller"], "controller")
+    output = _output(data)
+    solver = _solver(data)
+    reference = _reference(data, base_dir)
+    excitation = _excitation(data)
+    defaults = _defaults(data, excitation.rho0)
+    robots = _robots(data, defaults)
+    montecarlo = _montecarlo(data)
+    return Scenario(
+        name=name,
+        duration=duration,
+        controller=controller,
+        reference=reference,
+        robots=robots,
+        excitation=excitation,
+        output=output,
+        solver=solver,
+        montecarlo=montecarlo,
+    )

@@ -1,0 +1,72 @@
+"""The compiled DOP853 port takes the steps SciPy's DOP853 takes, and gives its answers."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from conftest import random_tree_scenario
+from scipy.integrate import solve_ivp
+
+from leaderfollower import simulate
+from leaderfollower.closedloop import fleet_arrays, initial_state, vector_field
+from leaderfollower.simulation import integrate_compiled
+
+
+def scipy_reference(scenario):
+    """solve_ivp(method="DOP853") on the same vector field, at the scenario's tolerances."""
+    fleet = fleet_arrays(scenario)
+    y0 = initial_state(scenario)
+    times = scenario.sample_times
+    sol = solve_ivp(vector_field(fleet, y0.size), (0.0, scenario.duration), y0, method="DOP853",
+                    t_eval=times, rtol=scenario.solver.rtol, atol=scenario.solver.atol, dense_output=True)
+    assert sol.success, sol.message
+    return sol
+
+
+def compiled_run(scenario):
+    solver = scenario.solver
+    return integrate_compiled(fleet_arrays(scenario), initial_state(scenario), scenario.sample_times,
+                              solver.rtol, solver.atol, solver.divergence_bound)
+
+
+CASES = ["paper-pe-dynamic", "paper-pe-adaptive", "paper-vanishing-dynamic", "paper-vanishing-adaptive", "tree"]
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_compiled_engine_matches_scipy_dop853(case, paper):
+    scenario = random_tree_scenario("adaptive", robots=8, seed=4) if case == "tree" else paper(case)
+    sol = scipy_reference(scenario)
+    run = compiled_run(scenario)
+    assert run.status == 0
+    assert run.accepted == len(sol.sol.ts) - 1  # same accepted steps
+    # Same steps and the same arithmetic up to summation order: the final states agree far below
+    # the integration tolerance (the issue asks for 1e-10).
+    np.testing.assert_allclose(run.states[-1], sol.y[:, -1], rtol=0, atol=1e-10)
+    # Along the way, rounding differences are transiently amplified where F switches (12) is
+    # discontinuous; every sample still agrees to well below the tolerance.
+    np.testing.assert_allclose(run.states, sol.y.T, rtol=0, atol=1e-8)
+
+
+def test_scipy_engine_of_simulate_matches_compiled(paper):
+    scenario = paper("paper-pe-adaptive")
+    compiled, scipy = simulate(scenario, engine="compiled"), simulate(scenario, engine="scipy")
+    assert compiled.solver["accepted"] == scipy.solver["accepted"]
+    assert compiled.solver["rejected"] == scipy.solver["rejected"]
+    assert compiled.solver["nfev"] == scipy.solver["nfev"]
+    np.testing.assert_allclose(compiled.e, scipy.e, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(compiled.theta_hat, scipy.theta_hat, rtol=0, atol=1e-10)
+
+
+def test_tighter_tolerance_converges_to_the_same_trajectory(paper):
+    """Accuracy: rtol 1e-8 agrees with rtol 1e-11 to 1e-4 during the violent first second
+    (accelerations of hundreds of rad/s² down the chain) and to 2e-6 after it."""
+    scenario = paper("paper-pe-adaptive")
+    loose = compiled_run(scenario)
+    tight = compiled_run(dataclasses.replace(scenario, solver=dataclasses.replace(scenario.solver, rtol=1e-11,
+                                                                                     atol=1e-13)))
+    assert tight.accepted > loose.accepted
+    np.testing.assert_allclose(loose.states, tight.states, rtol=0, atol=1e-4)
+    later = loose.times >= 1.0
+    np.testing.assert_allclose(loose.states[later], tight.states[later], rtol=0, atol=2e-6)
