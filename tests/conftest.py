@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from plain_model import PlainFleet
 
 from leaderfollower import load_scenario
 from leaderfollower.bundled import bundled_scenario
@@ -17,7 +18,6 @@ from leaderfollower.scenario import (
     Robot,
     Scenario,
 )
-from plain_model import PlainFleet
 
 # Reference velocities and p(t) written out by hand with their hand-derived derivatives, so that
 # the plain oracle does not share the package's expression compiler.

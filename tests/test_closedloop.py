@@ -7,14 +7,15 @@ import dataclasses
 import numpy as np
 import pytest
 from conftest import p_by_hand, pe_by_hand, plain_fleet, random_tree_scenario, vanishing_by_hand
+from plain_model import plain_signals, plain_vector_field
 
 from leaderfollower.closedloop import (
-    E,
     E_DOT,
     ETA_STAR,
     ETA_STAR_DOT,
     ETA_TILDE,
     SIGNAL_COLUMNS,
+    E,
     U,
     fleet_arrays,
     fleet_rhs,
@@ -22,7 +23,6 @@ from leaderfollower.closedloop import (
     state_layout,
 )
 from leaderfollower.scenario import VanishingReference
-from plain_model import plain_signals, plain_vector_field
 
 CONTROLLERS = ("kinematic", "dynamic", "adaptive")
 

@@ -76,8 +76,7 @@ def command_reproduce(args: argparse.Namespace) -> int:
         print(f"== {scenario.name}", flush=True)
         result = _simulate(scenario, args.engine)
         results[scenario.name] = result
-        for figure in write_run(result, out / scenario.name):
-            run_pages.append(Figure(f"{scenario.name}/{figure.filename}", f"{scenario.name}: {figure.caption}"))
+        run_pages += [figure.in_folder(scenario.name) for figure in write_run(result, out / scenario.name)]
         _report(result)
     figures = paper_figures(results, out) + run_pages
     index = write_index(out, figures, {name: result.summary() for name, result in results.items()})

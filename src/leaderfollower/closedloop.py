@@ -27,10 +27,10 @@ from .layout import (
     STRIDE,
     THETA,
     THETA_HAT,
+    StateLayout,
     V,
     X,
     Y,
-    StateLayout,
 )
 from .reference import SIGNAL_OMEGA, SIGNAL_P, SIGNAL_V, signal_bank
 from .scenario import Scenario
@@ -114,9 +114,11 @@ def initial_state(scenario: Scenario) -> np.ndarray:
 @njit(cache=True, nogil=True)
 def fleet_rhs(t: float, y: np.ndarray, fleet: FleetArrays, dy: np.ndarray, signals: np.ndarray) -> None:
     """Write ``ẏ`` of the whole fleet into ``dy`` and each robot's signals into ``signals`` (N, 21)."""
-    v_r, v_r_dot = eval_signal(fleet.ops, fleet.consts, fleet.start, SIGNAL_V, t, fleet.breaks, fleet.coeffs, fleet.stack)
-    w_r, w_r_dot = eval_signal(fleet.ops, fleet.consts, fleet.start, SIGNAL_OMEGA, t, fleet.breaks, fleet.coeffs, fleet.stack)
-    p, p_dot = eval_signal(fleet.ops, fleet.consts, fleet.start, SIGNAL_P, t, fleet.breaks, fleet.coeffs, fleet.stack)
+    ops, consts, start, stack = fleet.ops, fleet.consts, fleet.start, fleet.stack
+    breaks, coeffs = fleet.breaks, fleet.coeffs
+    v_r, v_r_dot = eval_signal(ops, consts, start, SIGNAL_V, t, breaks, coeffs, stack)
+    w_r, w_r_dot = eval_signal(ops, consts, start, SIGNAL_OMEGA, t, breaks, coeffs, stack)
+    p, p_dot = eval_signal(ops, consts, start, SIGNAL_P, t, breaks, coeffs, stack)
     dy[0], dy[1], dy[2] = model.unicycle_rates(y[2], v_r, w_r)
 
     controller = fleet.controller
@@ -132,7 +134,8 @@ def fleet_rhs(t: float, y: np.ndarray, fleet: FleetArrays, dy: np.ndarray, signa
             x_l, y_l, th_l = y[lb + X], y[lb + Y], y[lb + THETA]
             v_l, w_l = signals[leader, ETA], signals[leader, ETA + 1]
             v_l_dot, w_l_dot = signals[leader, ACCEL], signals[leader, ACCEL + 1]
-        kx, ky, kth, kd, gamma = fleet.gains[i, 0], fleet.gains[i, 1], fleet.gains[i, 2], fleet.gains[i, 3], fleet.gains[i, 4]
+        gains = fleet.gains[i]
+        kx, ky, kth, kd, gamma = gains[0], gains[1], gains[2], gains[3], gains[4]
         theta = y[base + THETA]
         rho = y[base + (RHO_KINEMATIC if controller == KINEMATIC else RHO)]
 

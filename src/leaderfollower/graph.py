@@ -60,7 +60,7 @@ def build_tree(names: Sequence[str], leaders: Sequence[str]) -> FormationTree:
         raise ValueError("names and leaders must have the same length")
     index = {name: i for i, name in enumerate(names)}
     parents = np.empty(len(names), dtype=np.int64)
-    for i, (name, leader) in enumerate(zip(names, leaders)):
+    for i, (name, leader) in enumerate(zip(names, leaders, strict=True)):
         if leader == REFERENCE:
             parents[i] = -1
         elif leader == name:

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from .closedloop import E, TAU, fleet_arrays, initial_state, signals_along, state_layout
+from .closedloop import TAU, E, fleet_arrays, initial_state, signals_along, state_layout
 from .layout import THETA, X, Y
 from .results import SETTLE_TOLERANCE, Result, settle_times, write_json
 from .scenario import InitialState, MonteCarlo, Scenario
@@ -47,7 +47,7 @@ def run_scenario(scenario: Scenario, spec: MonteCarlo, run: int) -> Scenario:
             initial=InitialState(x=float(x), y=float(y), theta=float(theta), v=robot.initial.v,
                                  omega=robot.initial.omega),
         )
-        for robot, (x, y, theta) in zip(scenario.robots, poses)
+        for robot, (x, y, theta) in zip(scenario.robots, poses, strict=True)
     )
     return dataclasses.replace(scenario, name=f"{scenario.name}-run{run}", robots=robots)
 

@@ -371,7 +371,7 @@ class Scenario:
 
     def _check_signals_finite(self) -> None:
         """The reference velocities and p(t) must be finite over the whole run."""
-        from .reference import signal_bank, evaluate_signals  # noqa: PLC0415 (import cycle)
+        from .reference import evaluate_signals, signal_bank  # noqa: PLC0415 (import cycle)
 
         grid = np.linspace(0.0, self.duration, 2001)
         values = evaluate_signals(signal_bank(self.reference, self.excitation), grid)

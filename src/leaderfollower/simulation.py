@@ -16,10 +16,10 @@ from scipy.integrate import DOP853
 
 from . import dop853
 from .closedloop import (
-    E,
     ETA,
     ETA_TILDE,
     TAU,
+    E,
     FleetArrays,
     fleet_arrays,
     initial_state,
