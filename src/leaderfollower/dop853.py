@@ -41,7 +41,16 @@ def _rms(x: np.ndarray) -> float:
 
 # SciPy forms every linear combination of stages with ``np.dot``; so does this port (Numba calls
 # the same BLAS), so that the two agree to the last bit and take the same accept/reject decisions
-# even where the vector field is discontinuous (F of eq (12) switching on and off).
+# even where the vector field is discontinuous (F of eq (12) switching on and off). The products
+# are written into preallocated arrays: the hot loop allocates nothing.
+
+
+@njit(cache=True, nogil=True)
+def _stage_state(K: np.ndarray, y: np.ndarray, s: int, h: float, work: np.ndarray, out: np.ndarray) -> None:
+    """``out = y + np.dot(K[:s].T, A[s, :s]) * h``: the state at which stage s is evaluated."""
+    np.dot(K[:s].T, A[s, :s], work)
+    for j in range(y.size):
+        out[j] = y[j] + work[j] * h
 
 
 @njit(cache=True, nogil=True)
@@ -81,6 +90,7 @@ def integrate(
     scale = np.empty(n)
     err5 = np.empty(n)
     err3 = np.empty(n)
+    combination = np.empty(n)
     F = np.empty((INTERPOLATOR_POWER, n))
     nfev = 0
     accepted = 0
@@ -130,15 +140,21 @@ def integrate(
 
             K[0] = f
             for s in range(1, N_STAGES):
-                y_stage[:] = y + np.dot(K[:s].T, A[s, :s]) * h
+                _stage_state(K, y, s, h, combination, y_stage)
                 fleet_rhs(t + C[s] * h, y_stage, fleet, K[s], signals)
-            y_new[:] = y + h * np.dot(K[:N_STAGES].T, B)
+            np.dot(K[:N_STAGES].T, B, combination)
+            for j in range(n):
+                y_new[j] = y[j] + h * combination[j]
             fleet_rhs(t + h, y_new, fleet, K[N_STAGES], signals)
             nfev += N_STAGES
 
-            scale[:] = atol + np.maximum(np.abs(y), np.abs(y_new)) * rtol
-            err5[:] = np.dot(K[: N_STAGES + 1].T, E5) / scale
-            err3[:] = np.dot(K[: N_STAGES + 1].T, E3) / scale
+            for j in range(n):
+                scale[j] = atol + max(abs(y[j]), abs(y_new[j])) * rtol
+            np.dot(K[: N_STAGES + 1].T, E5, err5)
+            np.dot(K[: N_STAGES + 1].T, E3, err3)
+            for j in range(n):
+                err5[j] /= scale[j]
+                err3[j] /= scale[j]
             e5 = np.sqrt(np.dot(err5, err5)) ** 2
             e3 = np.sqrt(np.dot(err3, err3)) ** 2
             if e5 == 0.0 and e3 == 0.0:
@@ -169,14 +185,17 @@ def integrate(
         if sample < n_out and t_out[sample] <= t_new:
             # Dense output of DOP853 (scipy's Dop853DenseOutput): three extra stages.
             for s in range(N_STAGES + 1, N_STAGES_EXTENDED):
-                y_stage[:] = y + np.dot(K[:s].T, A[s, :s]) * h
+                _stage_state(K, y, s, h, combination, y_stage)
                 fleet_rhs(t + C[s] * h, y_stage, fleet, K[s], signals)
             nfev += N_STAGES_EXTENDED - N_STAGES - 1
-            delta = y_new - y
-            F[0] = delta
-            F[1] = h * K[0] - delta
-            F[2] = 2.0 * delta - h * (K[N_STAGES] + K[0])
-            F[3:] = h * np.dot(D, K)
+            np.dot(D, K, F[3:])
+            for j in range(n):
+                delta = y_new[j] - y[j]
+                F[0, j] = delta
+                F[1, j] = h * K[0, j] - delta
+                F[2, j] = 2.0 * delta - h * (K[N_STAGES, j] + K[0, j])
+                for r in range(3, INTERPOLATOR_POWER):
+                    F[r, j] *= h
             while sample < n_out and t_out[sample] <= t_new:
                 x = (t_out[sample] - t) / h
                 for j in range(n):

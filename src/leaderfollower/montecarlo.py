@@ -158,6 +158,51 @@ def study_columns(scenario: Scenario) -> tuple[str, ...]:
     return ("run", "status", "t_stop", "initial_distance", *robots, "message")
 
 
+class _RunContext:
+    """Everything one process needs to simulate runs of a study and tabulate them."""
+
+    def __init__(self, scenario: Scenario, spec: MonteCarlo) -> None:
+        self.scenario = scenario
+        self.spec = spec
+        self.fleet = fleet_arrays(scenario)
+        self.layout = state_layout(scenario)
+        self.nominal = initial_state(scenario)
+        self.integrate = ENGINES[scenario.solver.engine]
+        self.names = scenario.names
+        prefix = f"{self.names[0]}_"
+        self.per_robot = [c[len(prefix):] for c in study_columns(scenario) if c.startswith(prefix)]
+
+    def row(self, run: int) -> dict[str, Any]:
+        """Simulate run ``run`` and return its row of the study's table."""
+        scenario, layout, solver = self.scenario, self.layout, self.scenario.solver
+        y0 = self.nominal.copy()
+        blocks = layout.blocks(y0)
+        blocks[:, [X, Y, THETA]] = initial_conditions(scenario, self.spec, run)
+        fleet = self.fleet._replace(stack=np.empty_like(self.fleet.stack))  # a workspace per run
+        trajectory = self.integrate(fleet, y0, scenario.sample_times, solver.rtol, solver.atol,
+                                    solver.divergence_bound)
+        signals = signals_along(trajectory.times, trajectory.states, fleet)
+        if layout.has("m1_hat"):
+            theta_hat = layout.get_estimates(trajectory.states)
+        else:
+            theta_hat = np.full((trajectory.times.size, len(self.names), 3), np.nan)
+        status = STATUS_NAMES[trajectory.status]
+        values = outcome(trajectory.times, signals[:, :, E : E + 3], signals[:, :, TAU : TAU + 2], theta_hat,
+                         fleet.params, status == "finished")
+        values.update(x0=blocks[:, X], y0=blocks[:, Y], theta0=blocks[:, THETA])
+        row: dict[str, Any] = {
+            "run": run,
+            "status": RUN_STATUS[status],
+            "t_stop": float(trajectory.t_stop),
+            "initial_distance": float(values["initial_distance"]),
+            "message": failure_message(scenario, layout, trajectory),
+        }
+        for i, name in enumerate(self.names):
+            for key in self.per_robot:
+                row[f"{name}_{key}"] = float(values[key][i])
+        return row
+
+
 def montecarlo(
     scenario: Scenario,
     runs: int | None = None,
@@ -168,78 +213,66 @@ def montecarlo(
 ) -> Study:
     """Simulate ``runs`` runs of ``scenario`` from random initial poses and tabulate their outcome.
 
-    ``runs``/``seed`` override the scenario's ``[montecarlo]`` table (or its defaults). ``on_run``
-    is called as ``on_run(done, total)`` after each run. Ctrl-C (KeyboardInterrupt) stops the
-    study: the runs finished so far are returned, with ``interrupted=True``.
+    ``runs``/``seed`` override the scenario's ``[montecarlo]`` table (or its defaults). Runs are
+    spread over ``workers`` threads (default: all cores; 1 runs them in the calling thread), each
+    run with its own adaptive steps. ``on_run(done, total)`` is called after each run. Ctrl-C
+    (KeyboardInterrupt) stops the study: the runs finished so far are returned, with
+    ``interrupted=True``.
     """
     spec = scenario.montecarlo or MonteCarlo()
     spec = dataclasses.replace(spec, runs=spec.runs if runs is None else runs, seed=spec.seed if seed is None else seed)
-    fleet = fleet_arrays(scenario)
-    layout = state_layout(scenario)
-    nominal = initial_state(scenario)
-    times = scenario.sample_times
-    solver = scenario.solver
-    integrate = ENGINES[solver.engine]
-    columns = study_columns(scenario)
-    names = scenario.names
-    per_robot = [c for c in columns if c.startswith(f"{names[0]}_")]
-
-    def one_run(run: int) -> dict[str, Any]:
-        y0 = nominal.copy()
-        blocks = layout.blocks(y0)
-        blocks[:, [X, Y, THETA]] = initial_conditions(scenario, spec, run)
-        own = fleet._replace(stack=np.empty_like(fleet.stack))  # the signal workspace is per thread
-        trajectory = integrate(own, y0, times, solver.rtol, solver.atol, solver.divergence_bound)
-        signals = signals_along(trajectory.times, trajectory.states, own)
-        theta_hat = layout.get_estimates(trajectory.states) if layout.has("m1_hat") else np.full(
-            (trajectory.times.size, len(names), 3), np.nan
-        )
-        status = STATUS_NAMES[trajectory.status]
-        values = outcome(trajectory.times, signals[:, :, E : E + 3], signals[:, :, TAU : TAU + 2], theta_hat,
-                         own.params, status == "finished")
-        row: dict[str, Any] = {
-            "run": run,
-            "status": RUN_STATUS[status],
-            "t_stop": float(trajectory.t_stop),
-            "initial_distance": float(values["initial_distance"]),
-            "message": failure_message(scenario, layout, trajectory),
-        }
-        poses = blocks[:, [X, Y, THETA]]
-        for i, name in enumerate(names):
-            cells = {"x0": poses[i, 0], "y0": poses[i, 1], "theta0": poses[i, 2]}
-            cells.update({key: values[key][i] for key in ("final_e", "settle_time", "peak_tau", "final_theta_tilde")})
-            for column in per_robot:
-                key = column[len(names[0]) + 1 :]
-                row[f"{name}_{key}"] = float(cells[key])
-        return row
-
+    workers = min(workers or os.cpu_count() or 1, spec.runs)
     rows: dict[int, dict[str, Any]] = {}
     interrupted = False
     from tqdm import tqdm  # noqa: PLC0415
 
     bar = tqdm(total=spec.runs, unit="run", disable=not progress, smoothing=0.1, dynamic_ncols=True)
-    pool = ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1)
-    futures = {pool.submit(one_run, run): run for run in range(spec.runs)}
+
+    def record(row: dict[str, Any]) -> None:
+        rows[row["run"]] = row
+        bar.update(1)
+        if on_run is not None:
+            on_run(len(rows), spec.runs)
+
+    try:
+        context = _RunContext(scenario, spec)
+        if workers == 1:
+            for run in range(spec.runs):
+                record(context.row(run))
+        else:
+            interrupted = _run_in_threads(context, workers, record)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        bar.close()
+    ordered = tuple(rows[k] for k in sorted(rows))
+    return Study(scenario=scenario, spec=spec, columns=study_columns(scenario), rows=ordered, interrupted=interrupted)
+
+
+def _run_in_threads(
+    context: _RunContext, workers: int, record: Callable[[dict[str, Any]], None]
+) -> bool:
+    """Run the study over threads (the compiled engine releases the GIL); returns whether it was
+    interrupted. Runs under way when Ctrl-C arrives finish (a run takes milliseconds) and are kept."""
+    pool = ThreadPoolExecutor(max_workers=workers)
+    futures = [pool.submit(context.row, run) for run in range(context.spec.runs)]
+    recorded: set[int] = set()
+    interrupted = False
     try:
         for future in as_completed(futures):
-            row = future.result()
-            rows[row["run"]] = row
-            bar.update(1)
-            if on_run is not None:
-                on_run(len(rows), spec.runs)
+            record(future.result())
+            recorded.add(id(future))
     except KeyboardInterrupt:
         interrupted = True
         for future in futures:
             future.cancel()
+        pool.shutdown(wait=True)
+        for future in futures:
+            if id(future) not in recorded and not future.cancelled():
+                record(future.result())
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
-        bar.close()
-    if interrupted:
-        for future, run in futures.items():  # runs that were already running finish cleanly
-            if future.done() and not future.cancelled() and future.exception() is None:
-                rows.setdefault(run, future.result())
-    ordered = tuple(rows[k] for k in sorted(rows))
-    return Study(scenario=scenario, spec=spec, columns=columns, rows=ordered, interrupted=interrupted)
+    return interrupted
 
 
 def write_study(study: Study, out: Path, slowest: int = 5) -> list:

@@ -431,3 +431,77 @@ def paper_figures(results: Mapping[str, Result], outdir: Path, *, paths_t_max: f
         caption += _status_note(result)
         figures.append(Figure(spec.filename, caption))
     return figures
+
+
+# --------------------------------------------------------------------------------------------
+# Monte-Carlo studies
+
+
+def draw_settle_histogram(fig: MplFigure, study) -> None:
+    """Distribution of the runs' settling times (every robot below the settle tolerance)."""
+    ax = fig.add_subplot()
+    settle = study.run_settle_time()
+    finite = settle[np.isfinite(settle)]
+    if finite.size:
+        ax.hist(finite, bins=min(50, max(5, int(np.sqrt(finite.size)))), color="tab:blue", alpha=0.8)
+    never = int(np.isinf(settle).sum())
+    ax.set_xlabel("settling time [s]")
+    ax.set_ylabel("runs")
+    ax.set_title(f"{finite.size} runs settled, {never} never did", fontsize="small")
+    ax.grid(True, alpha=0.3)
+
+
+def draw_settle_vs_distance(fig: MplFigure, study) -> None:
+    """Settling time of each run against its initial distance to the formation, max_i |e_i(0)|."""
+    ax = fig.add_subplot()
+    settle = study.run_settle_time()
+    distance = study.column("initial_distance")
+    done = np.isfinite(settle)
+    ax.scatter(distance[done], settle[done], s=8, color="tab:blue", label="settled")
+    if (~done).any():
+        top = float(study.scenario.duration)
+        ax.scatter(distance[~done], np.full((~done).sum(), top), s=14, marker="x", color="tab:red",
+                   label=f"never settled (drawn at {top:g} s)")
+    ax.set_xlabel("initial distance to the formation max_i |e_i(0)|")
+    ax.set_ylabel("settling time [s]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize="small")
+
+
+def draw_slowest_runs(fig: MplFigure, slow: Mapping[int, Result]) -> None:
+    """|e_i(t)| of a few runs, one panel each (log scale)."""
+    axes = fig.subplots(len(slow), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, (run, result) in zip(axes, slow.items(), strict=True):
+        data = _log_ready(result.error_norm)
+        for i, color in enumerate(_colors(data.shape[1])):
+            ax.plot(result.t, data[:, i], color=color, linewidth=1.0, label=_pair_labels(result)[i])
+        ax.set_yscale("log")
+        ax.set_ylabel("|e_i|")
+        ax.set_title(f"run {run}" + ("" if result.ok else f" ({result.status})"), fontsize="small")
+        ax.grid(True, alpha=0.3)
+    _time_axis(axes[-1], next(iter(slow.values())).t)
+    if len(next(iter(slow.values())).names) <= LEGEND_MAX:
+        axes[0].legend(fontsize="x-small", ncol=2)
+
+
+def montecarlo_figures(study, slow: Mapping[int, Result], outdir: Path) -> list[Figure]:
+    """Write the figures of a Monte-Carlo study (see :mod:`leaderfollower.montecarlo`) into ``outdir``."""
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    name = study.scenario.name
+    figures = [
+        ("settle_time_histogram.png", draw_settle_histogram, study, WIDE,
+         "Distribution of settling times: the time after which every robot's |e_i| stays below "
+         "the settle tolerance; runs that never settle are counted in the title."),
+        ("settle_vs_distance.png", draw_settle_vs_distance, study, WIDE,
+         "Settling time against the initial distance to the formation, max_i |e_i(0)|."),
+    ]  # fmt: skip
+    if slow:
+        figures.append(("slowest_runs.png", draw_slowest_runs, slow, (6.4, 1.6 + 1.5 * len(slow)),
+                        f"Formation errors |e_i| of the {len(slow)} slowest runs, re-simulated alone from "
+                        "their recorded initial conditions."))
+    written = []
+    for filename, draw, data, size, caption in figures:
+        _save(draw, data, outdir / filename, size, f"{name}: {study.spec.runs} runs, seed {study.spec.seed}")
+        written.append(Figure(filename, caption))
+    return written

@@ -1,0 +1,141 @@
+"""Monte-Carlo studies: deterministic, reproducible run by run, robust to diverging runs."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from leaderfollower import simulate
+from leaderfollower.bundled import bundled_scenario
+from leaderfollower.montecarlo import initial_conditions, montecarlo, result_outcome, run_scenario, write_study
+from leaderfollower.results import SETTLE_TOLERANCE
+from leaderfollower.scenario import MonteCarlo, Output
+
+
+@pytest.fixture(scope="module")
+def short(paper):
+    """The paper's PE scenario with known parameters, cut to 12 s so a study takes a second."""
+    base = paper("paper-pe-dynamic", rtol=1e-6, atol=1e-8)
+    return dataclasses.replace(base, duration=12.0, output=Output(dt=0.05),
+                               montecarlo=MonteCarlo(runs=6, seed=7, position_spread=2.0, heading_spread=1.0))
+
+
+def read_csv(path):
+    with open(path, newline="") as stream:
+        return list(csv.DictReader(stream))
+
+
+def test_initial_conditions_are_uniform_within_the_spreads(short):
+    spec = dataclasses.replace(short.montecarlo, runs=400)
+    nominal = np.array([(r.initial.x, r.initial.y, r.initial.theta) for r in short.robots])
+    draws = np.array([initial_conditions(short, spec, k) for k in range(spec.runs)]) - nominal
+    assert np.all(np.abs(draws[..., :2]) <= spec.position_spread)
+    assert np.all(np.abs(draws[..., 2]) <= spec.heading_spread)
+    # A uniform law on [-s, s] has mean 0 and standard deviation s/√3 (400 draws: ±5 %).
+    assert np.abs(draws[..., 0].mean()) < 0.15
+    assert draws[..., 0].std() == pytest.approx(spec.position_spread / np.sqrt(3), rel=0.05)
+    assert not np.allclose(draws[0], draws[1])  # runs differ
+
+
+def test_same_seed_gives_an_identical_table_whatever_the_threads(short, tmp_path):
+    one = montecarlo(short, workers=1)
+    two = montecarlo(short, workers=2)
+    one.write_csv(tmp_path / "a.csv")
+    two.write_csv(tmp_path / "b.csv")
+    assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
+    other = montecarlo(short, seed=8, workers=2)
+    assert other.rows[0]["R1_x0"] != one.rows[0]["R1_x0"]
+
+
+def test_a_run_resimulated_alone_gives_the_outcome_it_had_in_the_batch(short, tmp_path):
+    study = montecarlo(short, workers=2)
+    study.write_csv(tmp_path / "runs.csv")
+    rows = read_csv(tmp_path / "runs.csv")
+    for k in (0, 4):
+        alone = simulate(run_scenario(short, study.spec, k))
+        outcome = result_outcome(alone)
+        row = rows[k]
+        for i, robot in enumerate(short.robots):
+            initial = alone.x[0, i], alone.y[0, i], alone.theta[0, i]
+            assert tuple(float(row[f"{robot.name}_{c}"]) for c in ("x0", "y0", "theta0")) == initial
+            assert float(row[f"{robot.name}_final_e"]) == outcome["final_e"][i]
+            assert float(row[f"{robot.name}_peak_tau"]) == outcome["peak_tau"][i]
+            settle = row[f"{robot.name}_settle_time"]
+            assert (float(settle) if settle else np.nan) == pytest.approx(outcome["settle_time"][i], nan_ok=True)
+
+
+def test_summary_agrees_with_a_recount_of_the_table(short, tmp_path):
+    study = montecarlo(short, runs=8, workers=2)
+    write_study(study, tmp_path, slowest=2)
+    rows = read_csv(tmp_path / "runs.csv")
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    names = [r.name for r in short.robots]
+    converged = [r["status"] == "ok" and all(float(r[f"{n}_final_e"]) < SETTLE_TOLERANCE for n in names)
+                 for r in rows]
+    assert summary["runs"] == len(rows) == 8
+    assert summary["fraction_converged"] == pytest.approx(np.mean(converged))
+    settle = [max(float(r[f"{n}_settle_time"]) if r[f"{n}_settle_time"] else np.inf for n in names) for r in rows]
+    finite = [s for s in settle if np.isfinite(s)]
+    if finite:
+        assert summary["settle_time_percentiles"]["p50"] == pytest.approx(np.percentile(finite, 50))
+    assert summary["worst_run"] == int(rows[int(np.argmax(settle))]["run"])
+    for name in ("settle_time_histogram.png", "settle_vs_distance.png", "slowest_runs.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_diverging_run_is_recorded_and_the_batch_completes(short):
+    # A bound of 20 on the state: positions stay within it for 5 s, but in some runs the robots'
+    # catch-up transients spin faster than 20 rad/s.
+    tight = dataclasses.replace(short, duration=5.0,
+                                solver=dataclasses.replace(short.solver, divergence_bound=20.0),
+                                montecarlo=dataclasses.replace(short.montecarlo, runs=10, position_spread=4.0))
+    study = montecarlo(tight, workers=2)
+    statuses = [row["status"] for row in study.rows]
+    assert len(study.rows) == 10
+    assert "diverged" in statuses and "ok" in statuses
+    for row in study.rows:
+        if row["status"] == "diverged":
+            assert row["t_stop"] < tight.duration
+            assert "diverged at t = " in row["message"] and "robot '" in row["message"]
+        else:
+            assert row["t_stop"] == tight.duration and row["message"] == ""
+
+
+def test_interrupting_a_study_keeps_the_runs_finished_so_far(short):
+    def stop_after_three(done, total):
+        if done == 3:
+            raise KeyboardInterrupt
+
+    study = montecarlo(short, runs=40, workers=2, on_run=stop_after_three)
+    assert study.interrupted
+    assert 3 <= len(study.rows) < 40
+    assert [row["run"] for row in study.rows] == sorted(row["run"] for row in study.rows)
+
+
+def test_ctrl_c_on_the_command_line_writes_the_rows_finished_so_far(tmp_path):
+    scenario = tmp_path / "study.toml"
+    text = bundled_scenario("paper-pe-adaptive").read_text()
+    scenario.write_text(text + "\n[montecarlo]\nruns = 100000\nseed = 1\n")
+    out = tmp_path / "out"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    process = subprocess.Popen([sys.executable, "-m", "leaderfollower.cli", "montecarlo", str(scenario),
+                                "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    deadline = time.monotonic() + 120
+    progress = b""
+    while time.monotonic() < deadline and b"3/100000" not in progress:  # the progress bar on stderr
+        progress += process.stderr.read1(4096)
+    process.send_signal(signal.SIGINT)
+    stdout, stderr = process.communicate(timeout=120)
+    assert process.returncode == 130, stderr.decode()[-2000:]
+    rows = read_csv(out / "runs.csv")
+    assert 3 <= len(rows) < 100000
+    assert json.loads((out / "summary.json").read_text())["interrupted"] is True
