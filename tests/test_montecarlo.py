@@ -16,7 +16,7 @@ import pytest
 
 from leaderfollower import simulate
 from leaderfollower.bundled import bundled_scenario
-from leaderfollower.montecarlo import initial_conditions, montecarlo, result_outcome, run_scenario, write_study
+from leaderfollower.montecarlo import initial_conditions, montecarlo, run_scenario, write_study
 from leaderfollower.results import SETTLE_TOLERANCE
 from leaderfollower.scenario import MonteCarlo, Output
 
@@ -62,7 +62,7 @@ def test_a_run_resimulated_alone_gives_the_outcome_it_had_in_the_batch(short, tm
     rows = read_csv(tmp_path / "runs.csv")
     for k in (0, 4):
         alone = simulate(run_scenario(short, study.spec, k))
-        outcome = result_outcome(alone)
+        outcome = alone.outcome()
         row = rows[k]
         for i, robot in enumerate(short.robots):
             initial = alone.x[0, i], alone.y[0, i], alone.theta[0, i]

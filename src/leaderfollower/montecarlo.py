@@ -22,7 +22,7 @@ import numpy as np
 
 from .closedloop import TAU, E, fleet_arrays, initial_state, signals_along, state_layout
 from .layout import THETA, X, Y
-from .results import SETTLE_TOLERANCE, Result, settle_times, write_json
+from .results import SETTLE_TOLERANCE, outcome, write_json
 from .scenario import InitialState, MonteCarlo, Scenario
 from .simulation import ENGINES, STATUS_NAMES, failure_message, simulate
 
@@ -50,26 +50,6 @@ def run_scenario(scenario: Scenario, spec: MonteCarlo, run: int) -> Scenario:
         for robot, (x, y, theta) in zip(scenario.robots, poses, strict=True)
     )
     return dataclasses.replace(scenario, name=f"{scenario.name}-run{run}", robots=robots)
-
-
-def outcome(
-    t: np.ndarray, e: np.ndarray, tau: np.ndarray, theta_hat: np.ndarray, params: np.ndarray, ok: bool
-) -> dict[str, np.ndarray]:
-    """Per-robot final ``|e|``, settling time (NaN: never), peak ``|τ|`` and final ``|Θ̃|``."""
-    error = np.linalg.norm(e, axis=-1)
-    settle = settle_times(t, error, SETTLE_TOLERANCE if ok else -1.0)
-    return {
-        "final_e": error[-1],
-        "settle_time": np.array([math.nan if s is None else s for s in settle]),
-        "peak_tau": np.linalg.norm(tau, axis=-1).max(axis=0),
-        "final_theta_tilde": np.linalg.norm(theta_hat[-1] - params, axis=-1),
-        "initial_distance": np.array(error[0].max()),
-    }
-
-
-def result_outcome(result: Result) -> dict[str, np.ndarray]:
-    """:func:`outcome` of a full :class:`Result` (a run re-simulated alone)."""
-    return outcome(result.t, result.e, result.tau, result.theta_hat, result.params, result.ok)
 
 
 @dataclass(frozen=True)

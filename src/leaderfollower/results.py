@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 SETTLE_TOLERANCE = 1e-3
 """``|e|`` below which a robot counts as settled (and a run as converged)."""
@@ -78,28 +79,25 @@ class Result:
         """``|τ_i(t)|``, shape (T, N)."""
         return np.linalg.norm(self.tau, axis=-1)
 
-    def settle_times(self, tolerance: float = SETTLE_TOLERANCE) -> list[float | None]:
-        """Per robot, the first sample time after which ``|e|`` stays below ``tolerance``."""
-        return [
-            None if time is None else float(time)
-            for time in settle_times(self.t, self.error_norm, tolerance if self.ok else -1.0)
-        ]
+    def outcome(self) -> dict[str, np.ndarray]:
+        """Per-robot final ``|e|``, settling time (NaN: never), peak ``|τ|``, final ``|Θ̃|``."""
+        return outcome(self.t, self.e, self.tau, self.theta_hat, self.params, self.ok)
 
     def summary(self) -> dict[str, Any]:
         """Per-robot final errors, peak torque and settling time, and the solver's statistics."""
         final = -1
         adaptive = self.controller == "adaptive"
-        settle = self.settle_times()
+        values = self.outcome()
         robots = []
         for i, name in enumerate(self.names.tolist()):
             robots.append({
                 "name": name,
                 "leader": str(self.leaders[i]),
-                "final_e": _number(self.error_norm[final, i]),
+                "final_e": _number(values["final_e"][i]),
                 "final_eta_tilde": _number(self.velocity_error_norm[final, i]),
-                "final_theta_tilde": _number(self.parameter_error_norm[final, i]) if adaptive else None,
-                "peak_tau": _number(np.max(self.torque_norm[:, i])),
-                "settle_time": settle[i],
+                "final_theta_tilde": _number(values["final_theta_tilde"][i]) if adaptive else None,
+                "peak_tau": _number(values["peak_tau"][i]),
+                "settle_time": _number(values["settle_time"][i]),
             })  # fmt: skip
         return {
             "scenario": self.scenario_name,
@@ -147,20 +145,44 @@ class Result:
         )
 
 
-def settle_times(t: np.ndarray, error_norm: np.ndarray, tolerance: float) -> list[float | None]:
-    """Per column of ``error_norm`` (T, N): the first ``t`` from which it stays below ``tolerance``.
+def outcome(
+    t: np.ndarray, e: np.ndarray, tau: np.ndarray, theta_hat: np.ndarray, params: np.ndarray, ok: bool
+) -> dict[str, np.ndarray]:
+    """Per-robot final ``|e|``, settling time (NaN: never), peak ``|τ|`` and final ``|Θ̃|``.
 
-    ``None`` where the last sample is not below the tolerance.
+    The settling time is the first sample time from which ``|e|`` stays below SETTLE_TOLERANCE
+    (NaN unless ``ok``); ``initial_distance`` is max_i |e_i(0)|. One compiled pass over the samples
+    serves single runs and Monte-Carlo rows alike, so both give the same numbers to the last bit.
     """
-    below = error_norm < tolerance
-    times: list[float | None] = []
-    for i in range(error_norm.shape[1]):
-        if not below[-1, i]:
-            times.append(None)
-            continue
-        above = np.flatnonzero(~below[:, i])
-        times.append(float(t[0] if above.size == 0 else t[above[-1] + 1]))
-    return times
+    n = e.shape[1]
+    final_e, settle, peak_tau, final_theta_tilde = (np.empty(n) for _ in range(4))
+    distance = _outcome(t, e, tau, theta_hat, params, SETTLE_TOLERANCE if ok else -1.0,
+                        final_e, settle, peak_tau, final_theta_tilde)
+    return {"final_e": final_e, "settle_time": settle, "peak_tau": peak_tau,
+            "final_theta_tilde": final_theta_tilde, "initial_distance": np.array(distance)}
+
+
+@njit(cache=True, nogil=True)
+def _outcome(t, e, tau, theta_hat, params, tolerance, final_e, settle, peak_tau, final_theta_tilde) -> float:
+    samples, robots = e.shape[0], e.shape[1]
+    distance = 0.0
+    for i in range(robots):
+        settle[i] = np.nan
+        peak = 0.0
+        for k in range(samples - 1, -1, -1):
+            norm = np.sqrt(e[k, i, 0] ** 2 + e[k, i, 1] ** 2 + e[k, i, 2] ** 2)
+            if k == samples - 1:
+                final_e[i] = norm
+            if k == 0:
+                distance = max(distance, norm)
+            if norm < tolerance and (k == samples - 1 or settle[i] == t[k + 1]):
+                settle[i] = t[k]  # still inside the run of settled samples that ends the run
+            peak = max(peak, np.sqrt(tau[k, i, 0] ** 2 + tau[k, i, 1] ** 2))
+        peak_tau[i] = peak
+        last = theta_hat[samples - 1, i]
+        final_theta_tilde[i] = np.sqrt((last[0] - params[i, 0]) ** 2 + (last[1] - params[i, 1]) ** 2
+                                       + (last[2] - params[i, 2]) ** 2)
+    return distance
 
 
 def _number(value: float) -> float | None:

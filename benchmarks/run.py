@@ -1,0 +1,150 @@
+"""Benchmarks of the compiled engine (``make bench``); every figure is a ratio measured in this run.
+
+1. single run: the compiled engine against the plain implementation kept in the tests
+   (tests/plain_model.py, integrated by SciPy's DOP853), on the paper's adaptive PE scenario at
+   rtol 1e-8; both final states are compared.
+2. Monte-Carlo throughput, robot-seconds simulated per wall second, at rtol 1e-6, for each
+   controller, with all cores against one.
+3. scaling in N: wall time of one vector-field evaluation per robot at N = 4 ... 1000, relative
+   to N = 64.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from numba import njit
+from scipy.integrate import solve_ivp
+
+import leaderfollower as lf
+from leaderfollower.bundled import bundled_scenario
+from leaderfollower.closedloop import SIGNAL_COLUMNS, fleet_arrays, fleet_rhs, initial_state
+from leaderfollower.montecarlo import montecarlo
+from leaderfollower.scenario import InitialState, MonteCarlo, Robot, Solver
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from plain_model import PlainFleet, plain_vector_field  # noqa: E402
+
+
+def paper(name: str, rtol: float, atol: float) -> lf.Scenario:
+    scenario = lf.load_scenario(bundled_scenario(name))
+    return dataclasses.replace(scenario, solver=dataclasses.replace(scenario.solver, rtol=rtol, atol=atol))
+
+
+def single_run() -> None:
+    scenario = paper("paper-pe-adaptive", 1e-8, 1e-10)
+    lf.simulate(scenario)  # compile / load the cache
+    start = time.perf_counter()
+    compiled = lf.simulate(scenario)
+    compiled_wall = time.perf_counter() - start
+    robots = scenario.robots
+    oracle = PlainFleet(
+        controller="adaptive",
+        parents=[int(p) for p in scenario.tree.parents],
+        offsets=np.array([r.offset for r in robots]),
+        params=np.array([r.params.as_array() for r in robots]),
+        gains=np.array([r.gains.as_array() for r in robots]),
+        F_threshold=scenario.excitation.F_threshold,
+        reference=lambda t: (1 + 0.5 * np.sin(0.2 * t), 0.5 * np.sin(0.3 * t), 0.1 * np.cos(0.2 * t),
+                             0.15 * np.cos(0.3 * t)),
+        excitation=lambda t: (20 * np.sin(0.5 * t), 10 * np.cos(0.5 * t)),
+    )
+    start = time.perf_counter()
+    plain = solve_ivp(lambda t, y: plain_vector_field(t, y, oracle), (0.0, scenario.duration), initial_state(scenario),
+                      method="DOP853", t_eval=scenario.sample_times, rtol=1e-8, atol=1e-10)
+    plain_wall = time.perf_counter() - start
+    final = np.concatenate([compiled.reference[-1, :3]] + [
+        np.r_[compiled.x[-1, i], compiled.y[-1, i], compiled.theta[-1, i], compiled.v[-1, i], compiled.omega[-1, i],
+              compiled.rho[-1, i], compiled.theta_hat[-1, i]] for i in range(len(robots))])
+    difference = np.abs(final - plain.y[:, -1]).max()
+    print("1. single run, paper-pe-adaptive, rtol 1e-8, 100 s")
+    print(f"   compiled engine  {compiled_wall * 1e3:9.1f} ms  ({compiled.solver['accepted']} steps, "
+          f"{compiled.solver['nfev']} evaluations)")
+    print(f"   plain (tests)    {plain_wall * 1e3:9.1f} ms  ({plain.nfev} evaluations)")
+    print(f"   speed-up         {plain_wall / compiled_wall:9.0f}x   (target >= 300x)")
+    print(f"   max |final state difference| {difference:.1e}   (target <= 1e-8)")
+
+
+def throughput(runs: int) -> None:
+    print(f"2. Monte-Carlo throughput, {runs} runs, rtol 1e-6, paper poses +- 3 m / +- 3.14 rad")
+    cores = os.cpu_count() or 1
+    for controller in ("kinematic", "dynamic", "adaptive"):
+        scenario = paper(f"paper-pe-{'adaptive' if controller == 'adaptive' else 'dynamic'}", 1e-6, 1e-8)
+        scenario = dataclasses.replace(scenario, controller=controller, montecarlo=MonteCarlo(runs=runs, seed=1))
+        montecarlo(scenario, runs=2, workers=1)  # compile / load the cache
+        rates = {}
+        for workers in (1, cores):
+            start = time.perf_counter()
+            study = montecarlo(scenario, workers=workers)
+            rates[workers] = runs * len(scenario.robots) * scenario.duration / (time.perf_counter() - start)
+        converged = study.summary()["fraction_converged"]
+        print(f"   {controller:9s}  {rates[cores]:10.3g} robot-s/s on {cores} cores, {rates[1]:10.3g} on 1 "
+              f"({rates[cores] / rates[1]:.2f}x)   converged {100 * converged:.0f}%   (target >= 1e5)")
+
+
+def tree(n: int, controller: str = "adaptive") -> lf.Scenario:
+    """A binary tree of n robots behind the reference, spread over the plane."""
+    rng = np.random.default_rng(n)
+    robots = tuple(
+        Robot(name=f"r{i}", leader="reference" if i == 0 else f"r{(i - 1) // 2}",
+              initial=InitialState(*rng.uniform(-5, 5, 2), rng.uniform(-1, 1), 0.0, 0.0),
+              offset=(-1.0, 0.5 if i % 2 else -0.5))
+        for i in range(n)
+    )
+    return lf.Scenario(name=f"tree-{n}", duration=1.0, controller=controller,
+                       reference=lf.ExpressionReference(v="1 + 0.5*sin(0.2*t)", omega="0.5*sin(0.3*t)"),
+                       robots=robots, solver=Solver())
+
+
+@njit(cache=True)
+def _evaluations(t0, y, fleet, count):
+    dy = np.empty(y.size)
+    signals = np.empty((fleet.parents.size, SIGNAL_COLUMNS))
+    total = 0.0
+    for k in range(count):
+        fleet_rhs(t0 + 1e-6 * k, y, fleet, dy, signals)
+        total += dy[-1]
+    return total
+
+
+def scaling() -> None:
+    print("3. cost of one vector-field evaluation per robot (adaptive controller, binary tree)")
+    per_robot = {}
+    for n in (4, 16, 64, 256, 1000):
+        scenario = tree(n)
+        fleet, y = fleet_arrays(scenario), initial_state(scenario)
+        count = max(2000, 400000 // n)
+        _evaluations(0.0, y, fleet, 10)
+        best = np.inf
+        for _ in range(5):
+            start = time.perf_counter()
+            _evaluations(0.0, y, fleet, count)
+            best = min(best, (time.perf_counter() - start) / count / n)
+        per_robot[n] = best
+    for n, cost in per_robot.items():
+        print(f"   N = {n:5d}   {cost * 1e9:7.1f} ns per robot   {cost / per_robot[64]:.2f}x of N = 64")
+    flat = max(per_robot[n] for n in (64, 256, 1000)) / min(per_robot[n] for n in (64, 256, 1000))
+    print(f"   spread from N = 64 on: {flat:.2f}x   (target <= 1.3x)")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--runs", type=int, default=200, help="runs per Monte-Carlo measurement")
+    parser.add_argument("--only", choices=("single", "throughput", "scaling"), default=None)
+    args = parser.parse_args()
+    if args.only in (None, "single"):
+        single_run()
+    if args.only in (None, "throughput"):
+        throughput(args.runs)
+    if args.only in (None, "scaling"):
+        scaling()
+
+
+if __name__ == "__main__":
+    main()
