@@ -111,7 +111,7 @@ def initial_state(scenario: Scenario) -> np.ndarray:
     return y0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def fleet_rhs(t: float, y: np.ndarray, fleet: FleetArrays, dy: np.ndarray, signals: np.ndarray) -> None:
     """Write ``ẏ`` of the whole fleet into ``dy`` and each robot's signals into ``signals`` (N, 21)."""
     ops, consts, start, stack = fleet.ops, fleet.consts, fleet.start, fleet.stack
@@ -186,7 +186,7 @@ def fleet_rhs(t: float, y: np.ndarray, fleet: FleetArrays, dy: np.ndarray, signa
         row[RHO_DOT] = rho_dot
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def signals_along(times: np.ndarray, states: np.ndarray, fleet: FleetArrays) -> np.ndarray:
     """The per-robot signal table at each sample: shape (T, N, 21)."""
     n_robots = fleet.parents.size

@@ -14,7 +14,7 @@ from numba import njit
 _SERIES_BELOW = 2e-2  # |s| under which sinc and its derivative use their Taylor series
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def sinc(s: float) -> float:
     """``φ(s) = sin(s)/s`` with ``φ(0) = 1`` (series near 0 to full double precision)."""
     if abs(s) < _SERIES_BELOW:
@@ -23,7 +23,7 @@ def sinc(s: float) -> float:
     return np.sin(s) / s
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def sinc_derivative(s: float) -> float:
     """``φ'(s) = (s cos s - sin s)/s²`` (series ``-s/3 + s³/30 - s⁵/840`` near 0)."""
     if abs(s) < _SERIES_BELOW:
@@ -32,7 +32,7 @@ def sinc_derivative(s: float) -> float:
     return (s * np.cos(s) - np.sin(s)) / (s * s)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def formation_error(
     x: float, y: float, theta: float, x_l: float, y_l: float, theta_l: float, d_x: float, d_y: float
 ) -> tuple[float, float, float]:
@@ -46,7 +46,7 @@ def formation_error(
     return theta_l - theta, cos_t * p_x + sin_t * p_y, -sin_t * p_x + cos_t * p_y
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def error_rates(
     e_theta: float, e_x: float, e_y: float, v: float, omega: float, v_l: float, omega_l: float
 ) -> tuple[float, float, float]:
@@ -58,14 +58,14 @@ def error_rates(
     )
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def weight_gain(v_l: float, omega_l: float, threshold: float) -> float:
     """``F(η_l)`` of eq (12) with ``α(s) = s``: 0 inside the dead zone ``|η_l| <= threshold``."""
     norm = np.sqrt(v_l * v_l + omega_l * omega_l)
     return 0.0 if norm <= threshold else norm
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def virtual_control(
     e_theta: float,
     e_x: float,
@@ -85,7 +85,7 @@ def virtual_control(
     return v_star, omega_star
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def virtual_control_rate(
     e_theta: float,
     e_x: float,
@@ -122,7 +122,7 @@ def virtual_control_rate(
     return v_star_dot, omega_star_dot
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def known_parameter_control(
     m1: float,
     m2: float,
@@ -141,7 +141,7 @@ def known_parameter_control(
     return mv + c * omega * omega_star - kd * v_tilde, mw - c * omega * v_star - kd * omega_tilde
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def regressor(
     omega: float, v_star: float, omega_star: float, v_star_dot: float, omega_star_dot: float
 ) -> tuple[float, float, float, float, float, float]:
@@ -152,7 +152,7 @@ def regressor(
     )  # fmt: skip
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def adaptive_control(
     m1_hat: float,
     m2_hat: float,

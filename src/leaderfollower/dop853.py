@@ -33,7 +33,7 @@ FINISHED, DIVERGED, FAILED = 0, 1, 2
 """Status codes: reached the end; state non-finite or past the bound; step size underflow."""
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _rms(x: np.ndarray) -> float:
     """RMS norm as SciPy computes it: ``np.linalg.norm(x) / x.size ** 0.5``."""
     return np.sqrt(np.dot(x, x)) / x.size**0.5
@@ -45,7 +45,7 @@ def _rms(x: np.ndarray) -> float:
 # are written into preallocated arrays: the hot loop allocates nothing.
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _stage_state(K: np.ndarray, y: np.ndarray, s: int, h: float, work: np.ndarray, out: np.ndarray) -> None:
     """``out = y + np.dot(K[:s].T, A[s, :s]) * h``: the state at which stage s is evaluated."""
     np.dot(K[:s].T, A[s, :s], work)
@@ -53,7 +53,7 @@ def _stage_state(K: np.ndarray, y: np.ndarray, s: int, h: float, work: np.ndarra
         out[j] = y[j] + work[j] * h
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _first_bad(y: np.ndarray, bound: float) -> int:
     """Index of the first component of y that is not finite or exceeds the bound, else -1."""
     for j in range(y.size):
@@ -62,7 +62,7 @@ def _first_bad(y: np.ndarray, bound: float) -> int:
     return -1
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def integrate(
     fleet: FleetArrays,
     y0: np.ndarray,

@@ -10,25 +10,25 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def unicycle_rates(theta: float, v: float, omega: float) -> tuple[float, float, float]:
     """``(ẋ, ẏ, θ̇)`` of eq (1) for heading θ, forward velocity v and angular velocity ω."""
     return v * np.cos(theta), v * np.sin(theta), omega
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def coriolis_term(c: float, v: float, omega: float, a: float, b: float) -> tuple[float, float]:
     """``C(ω) [a, b]`` of eq (3): ``[c ω b, -c ω a]``."""
     return c * omega * b, -c * omega * a
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def inertia_times(m1: float, m2: float, a: float, b: float) -> tuple[float, float]:
     """``M [a, b]`` of eq (3)."""
     return m1 * a + m2 * b, m2 * a + m1 * b
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def acceleration(
     m1: float, m2: float, c: float, v: float, omega: float, u1: float, u2: float
 ) -> tuple[float, float]:
@@ -39,7 +39,7 @@ def acceleration(
     return (m1 * r1 - m2 * r2) / det, (m1 * r2 - m2 * r1) / det
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def wheel_torques(b_inverse: np.ndarray, u1: float, u2: float) -> tuple[float, float]:
     """``τ = B⁻¹ u``: the wheel torques that produce the generalised force u."""
     return (

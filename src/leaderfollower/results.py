@@ -162,7 +162,7 @@ def outcome(
             "final_theta_tilde": final_theta_tilde, "initial_distance": np.array(distance)}
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _outcome(t, e, tau, theta_hat, params, tolerance, final_e, settle, peak_tau, final_theta_tilde) -> float:
     samples, robots = e.shape[0], e.shape[1]
     distance = 0.0
