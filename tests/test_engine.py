@@ -70,3 +70,29 @@ def test_tighter_tolerance_converges_to_the_same_trajectory(paper):
     np.testing.assert_allclose(loose.states, tight.states, rtol=0, atol=1e-4)
     later = loose.times >= 1.0
     np.testing.assert_allclose(loose.states[later], tight.states[later], rtol=0, atol=2e-6)
+
+
+def test_a_thousand_robot_tree_runs_without_special_handling():
+    """N = 1000 in a binary tree behind the reference (dynamic controller: 6003 state components)."""
+    from leaderfollower.scenario import ExpressionReference, InitialState, Output, Robot, Scenario
+
+    rng = np.random.default_rng(0)
+    robots = tuple(
+        Robot(name=f"r{i}", leader="reference" if i == 0 else f"r{(i - 1) // 2}",
+              initial=InitialState(*rng.uniform(-0.5, 0.5, 2), rng.uniform(-0.2, 0.2)),
+              offset=(-0.3, 0.0))
+        for i in range(1000)
+    )
+    scenario = Scenario(name="tree-1000", duration=0.5, controller="dynamic", output=Output(dt=0.1),
+                        reference=ExpressionReference(v="1 + 0.5*sin(0.2*t)", omega="0.5*sin(0.3*t)"),
+                        robots=robots)
+    result = simulate(scenario)
+    assert result.ok and result.e.shape == (6, 1000, 3)
+    assert np.all(np.isfinite(result.e))
+    # The vector field walks the tree leaders-first: a robot's error uses its leader's pose.
+    leader = 1
+    follower = 3  # r3 follows r1
+    theta = result.theta[-1, follower]
+    p_x = result.x[-1, leader] - result.x[-1, follower] + 0.3
+    p_y = result.y[-1, leader] - result.y[-1, follower]
+    assert result.e[-1, follower, 1] == pytest.approx(np.cos(theta) * p_x + np.sin(theta) * p_y, abs=1e-12)

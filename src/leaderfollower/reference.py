@@ -14,7 +14,7 @@ from .expressions import (
     Program,
     SignalBank,
     compile_expression,
-    eval_signal,
+    evaluate_bank,
     pack_signals,
     spline_program,
 )
@@ -56,10 +56,7 @@ def signal_bank(reference: Reference, excitation: Excitation) -> SignalBank:
 def evaluate_signals(bank: SignalBank, times: np.ndarray) -> np.ndarray:
     """Values and derivatives of every signal of ``bank`` at ``times``: shape (T, S, 2)."""
     times = np.asarray(times, dtype=float)
-    count = bank.start.size - 1
-    out = np.empty((times.size, count, 2))
-    stack = np.empty((max(bank.depth, 1), 2))
-    for k, t in enumerate(times):
-        for s in range(count):
-            out[k, s] = eval_signal(bank.ops, bank.consts, bank.start, s, t, bank.breaks, bank.coeffs, stack)
+    out = np.empty((times.size, bank.n_signals, 2))
+    for s in range(bank.n_signals):
+        out[:, s, 0], out[:, s, 1] = evaluate_bank(bank, s, times)
     return out
