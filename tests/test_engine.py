@@ -26,9 +26,7 @@ def scipy_reference(scenario):
 
 
 def compiled_run(scenario):
-    solver = scenario.solver
-    return integrate_compiled(fleet_arrays(scenario), initial_state(scenario), scenario.sample_times,
-                              solver.rtol, solver.atol, solver.divergence_bound)
+    return integrate_compiled(fleet_arrays(scenario), initial_state(scenario), scenario.sample_times, scenario.solver)
 
 
 CASES = ["paper-pe-dynamic", "paper-pe-adaptive", "paper-vanishing-dynamic", "paper-vanishing-adaptive", "tree"]

@@ -29,7 +29,7 @@ def finely_sampled(scenario, duration, dt, rtol=1e-11, atol=1e-13):
     scenario = dataclasses.replace(scenario, duration=duration, output=Output(dt=dt),
                                    solver=Solver(rtol=rtol, atol=atol))
     fleet = fleet_arrays(scenario)
-    run = integrate_compiled(fleet, initial_state(scenario), scenario.sample_times, rtol, atol, 1e6)
+    run = integrate_compiled(fleet, initial_state(scenario), scenario.sample_times, scenario.solver)
     assert run.status == 0
     return scenario, run.times, run.states, signals_along(run.times, run.states, fleet)
 
@@ -66,39 +66,32 @@ def smooth_stencils(scenario, times, signals, margin=0.02):
     return far[:-4] & far[1:-3] & far[2:-2] & far[3:-1] & far[4:]
 
 
-@pytest.mark.parametrize("controller", ["kinematic", "dynamic", "adaptive"])
-def test_error_dynamics_6_are_the_time_derivative_of_errors_5(controller):
+def assert_rate_matches_finite_difference(controller, column, rate_column, width):
+    """Along a random tree's trajectory, the signal at ``rate_column`` is the time derivative of the
+    one at ``column``: compared with a 4th-order central difference of 0.5 ms samples."""
     scenario = random_tree_scenario(controller, robots=5, seed=1)
     dt = 5e-4
     scenario, times, _, signals = finely_sampled(scenario, 4.0, dt)
-    e = signals[:, :, E : E + 3]
-    e_dot = signals[2:-2, :, E_DOT : E_DOT + 3]
-    numeric = derivative(e, dt)
-    # ë jumps where F switches (ρ̇ enters ω̇*, hence η̇): difference only smooth stretches.
+    numeric = derivative(signals[:, :, column : column + width], dt)
+    analytic = signals[2:-2, :, rate_column : rate_column + width]
+    # Both rates jump where F switches (ρ̇ enters ω̇*, hence η̇): difference only smooth stretches.
     usable = smooth_stencils(scenario, times, signals)
     assert usable.mean() > 0.5
     # Dense output (rtol 1e-11) differenced over 0.5 ms: ~1e-7 noise once the first 0.1 s are
     # over (the adaptive loop starts with millisecond oscillations no stencil resolves); a wrong
-    # term of (6) would show at the level of |ė| itself.
-    scale = max(1.0, np.abs(e_dot).max())
-    assert np.abs(numeric - e_dot)[usable].max() < 1e-5 * scale
+    # term would show at the level of the rate itself.
+    scale = max(1.0, np.abs(analytic).max())
+    assert np.abs(numeric - analytic)[usable].max() < 1e-5 * scale
+
+
+@pytest.mark.parametrize("controller", ["kinematic", "dynamic", "adaptive"])
+def test_error_dynamics_6_are_the_time_derivative_of_errors_5(controller):
+    assert_rate_matches_finite_difference(controller, E, E_DOT, 3)
 
 
 @pytest.mark.parametrize("controller", ["kinematic", "dynamic", "adaptive"])
 def test_analytic_virtual_control_rate_matches_numerical_derivative(controller):
-    scenario = random_tree_scenario(controller, robots=5, seed=1)
-    dt = 5e-4
-    scenario, times, _, signals = finely_sampled(scenario, 4.0, dt)
-    eta_star = signals[:, :, ETA_STAR : ETA_STAR + 2]
-    analytic = signals[2:-2, :, ETA_STAR_DOT : ETA_STAR_DOT + 2]
-    numeric = derivative(eta_star, dt)
-    # η̇* jumps where F (12) switches on or off: difference only smooth stretches.
-    usable = smooth_stencils(scenario, times, signals)
-    assert usable.mean() > 0.5
-    # As above: from t = 0.1 s on, where a 0.5 ms stencil resolves the transients.
-    scale = max(1.0, np.abs(analytic).max())
-    difference = np.abs(numeric - analytic)[usable]
-    assert difference.max() < 1e-5 * scale
+    assert_rate_matches_finite_difference(controller, ETA_STAR, ETA_STAR_DOT, 2)
 
 
 def test_adaptive_lyapunov_function_decreases_by_the_integral_of_kd_eta_tilde_squared():

@@ -9,6 +9,9 @@ inertial parameters, in a spanning tree behind a virtual reference vehicle. Typi
     result.save("results.npz")
 """
 
+from pathlib import Path as _Path
+
+from ._compiled_cache import drop_stale_cache as _drop_stale_cache
 from .errors import InputError, NumericalFailure, ScenarioError
 from .results import Result
 from .scenario import (
@@ -28,6 +31,10 @@ from .scenario import (
 )
 from .scenario_file import load_scenario, scenario_from_dict
 from .simulation import simulate
+
+# Numba loads cached machine code at a function's first call, not at import: drop it here if any
+# source changed since it was compiled (see _compiled_cache).
+_drop_stale_cache(_Path(__file__).parent)
 
 __version__ = "0.1.0"
 

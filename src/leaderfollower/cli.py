@@ -1,19 +1,20 @@
 """The ``leaderfollower`` command: run a scenario, reproduce the paper, run a Monte-Carlo study.
 
-Exit codes: 0 success, 2 bad input (unreadable file, schema or value error; one line on stderr and
-nothing written), 3 numerical failure (divergence or step-size underflow; what was computed is
-written), 130 interrupted.
+Exit codes: 0 success; 2 bad input (unreadable file, schema or value error, an --out that cannot be
+written: one line on stderr and nothing written); 3 numerical failure (divergence, step-size
+underflow or [solver] max_steps reached: what was computed is written); 130 interrupted.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from .errors import EXIT_BAD_INPUT, EXIT_NUMERICAL_FAILURE, EXIT_OK, InputError, ScenarioError
+from .errors import EXIT_BAD_INPUT, EXIT_NUMERICAL_FAILURE, EXIT_OK, InputError, ScenarioError, one_line
 from .results import Result, write_json
 from .scenario import MonteCarlo, Scenario
 
@@ -22,8 +23,13 @@ EXIT_INTERRUPTED = 130
 
 def _output_dir(path: Path) -> Path:
     """Check that ``--out`` can be a folder, before anything is computed or written."""
-    if path.exists() and not path.is_dir():
-        raise InputError(f"--out: expected a folder, but {path} is a file")
+    for folder in (path, *path.parents):
+        if folder.exists():
+            if not folder.is_dir():
+                raise InputError(f"--out: expected a folder, but {folder} is a file")
+            if not os.access(folder, os.W_OK | os.X_OK):
+                raise InputError(f"--out: cannot write into {folder}")
+            return path
     return path
 
 
@@ -161,7 +167,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return args.handler(args)
     except InputError as error:
-        print(f"leaderfollower: error: {error}", file=sys.stderr)
+        print(f"leaderfollower: error: {one_line(str(error))}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as error:  # the output could not be written (disk full, permissions, ...)
+        print(f"leaderfollower: error: cannot write the output: {one_line(str(error))}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("leaderfollower: interrupted", file=sys.stderr)

@@ -29,8 +29,9 @@ MIN_FACTOR = 0.2
 MAX_FACTOR = 10.0
 ERROR_EXPONENT = -1.0 / 8.0  # -1 / (error estimator order + 1)
 
-FINISHED, DIVERGED, FAILED = 0, 1, 2
-"""Status codes: reached the end; state non-finite or past the bound; step size underflow."""
+FINISHED, DIVERGED, FAILED, TOO_MANY_STEPS = 0, 1, 2, 3
+"""Status codes: reached the end; state non-finite or past the bound; step size underflow; more
+accepted steps than allowed."""
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -72,6 +73,7 @@ def integrate(
     rtol: float,
     atol: float,
     bound: float,
+    max_steps: int,
     states_out: np.ndarray,
 ) -> tuple[int, float, int, int, int, int, int]:
     """Integrate the fleet from ``(t0, y0)`` to ``t_end``, sampling the state at ``t_out``.
@@ -125,6 +127,8 @@ def integrate(
 
     t = t0
     while t < t_end:
+        if accepted >= max_steps:
+            return TOO_MANY_STEPS, t, -1, sample, nfev, accepted, rejected
         min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
         if h_abs < min_step:
             h_abs = min_step

@@ -7,6 +7,12 @@ EXIT_BAD_INPUT = 2
 EXIT_NUMERICAL_FAILURE = 3
 
 
+def one_line(text: str) -> str:
+    """``text`` with line breaks and other control characters shown as escapes, so that a message
+    quoting user text (a robot name with a newline in it) stays on one line."""
+    return "".join(ch if ch.isprintable() or ch == " " else repr(ch)[1:-1] for ch in text)
+
+
 class InputError(Exception):
     """Bad input: an unreadable file, a schema violation or a value out of range (exit code 2)."""
 
@@ -27,7 +33,7 @@ class ScenarioError(InputError):
     def __str__(self) -> str:
         where = f"{self.source}: " if self.source else ""
         what = f"{self.field}: " if self.field else ""
-        return f"{where}{what}{self.message}"
+        return one_line(f"{where}{what}{self.message}")
 
     def within(self, prefix: str) -> ScenarioError:
         """The same error with ``prefix`` put before the field path (``robots[2]`` + ``gains.kx``)."""

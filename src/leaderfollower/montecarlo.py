@@ -159,8 +159,7 @@ class _RunContext:
         blocks = layout.blocks(y0)
         blocks[:, [X, Y, THETA]] = initial_conditions(scenario, self.spec, run)
         fleet = self.fleet._replace(stack=np.empty_like(self.fleet.stack))  # a workspace per run
-        trajectory = self.integrate(fleet, y0, scenario.sample_times, solver.rtol, solver.atol,
-                                    solver.divergence_bound)
+        trajectory = self.integrate(fleet, y0, scenario.sample_times, solver)
         signals = signals_along(trajectory.times, trajectory.states, fleet)
         if layout.has("m1_hat"):
             theta_hat = layout.get_estimates(trajectory.states)

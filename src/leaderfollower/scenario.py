@@ -19,8 +19,12 @@ import numpy as np
 from .errors import ScenarioError
 from .expressions import ExpressionError, Program, compile_expression
 from .graph import REFERENCE, FormationTree, GraphError, build_tree
+from .layout import CONTROLLER_CODES, REFERENCE_SIZE, STRIDE
 
 CONTROLLERS = ("kinematic", "dynamic", "adaptive")
+MAX_SAMPLES = 10_000_000
+MAX_SAMPLED_VALUES = 500_000_000
+"""Upper bounds on ``duration / dt`` and on the sampled state values (4 GB), kept in memory."""
 ENGINES = ("compiled", "scipy")
 
 Vector2 = tuple[float, float]
@@ -57,6 +61,12 @@ def _vector(field_name: str, value: Sequence[float], size: int) -> tuple[float, 
     if len(value) != size:
         raise ScenarioError(field_name, f"expected a list of {size} numbers, got {len(value)}")
     return tuple(_finite(f"{field_name}[{k}]", item) for k, item in enumerate(value))
+
+
+def _whole(field_name: str, value: int, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ScenarioError(field_name, f"expected a whole number >= {low}, got {value!r}")
+    return int(value)
 
 
 def _expression(field_name: str, text: str) -> Program:
@@ -263,17 +273,23 @@ class Excitation:
 
 @dataclass(frozen=True)
 class Solver:
-    """Integrator settings; ``divergence_bound`` stops a run whose state grows past it."""
+    """Integrator settings.
+
+    A run stops as diverged when its state grows past ``divergence_bound``, and as failed after
+    ``max_steps`` accepted steps (a reference with a singularity would otherwise crawl forever).
+    """
 
     rtol: float = 1e-8
     atol: float = 1e-10
     engine: str = "compiled"
     divergence_bound: float = 1e6
+    max_steps: int = 1_000_000
 
     def __post_init__(self) -> None:
         _set(self, "rtol", _positive("rtol", self.rtol))
         _set(self, "atol", _positive("atol", self.atol))
         _set(self, "divergence_bound", _positive("divergence_bound", self.divergence_bound))
+        _set(self, "max_steps", _whole("max_steps", self.max_steps, 1))
         if self.engine not in ENGINES:
             raise ScenarioError("engine", f"expected one of {', '.join(ENGINES)}, got {self.engine!r}")
 
@@ -299,10 +315,7 @@ class MonteCarlo:
 
     def __post_init__(self) -> None:
         for name, low in (("runs", 1), ("seed", 0)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-                raise ScenarioError(name, f"expected a whole number >= {low}, got {value!r}")
-            _set(self, name, int(value))
+            _set(self, name, _whole(name, getattr(self, name), low))
         _set(self, "position_spread", _non_negative("position_spread", self.position_spread))
         _set(self, "heading_spread", _non_negative("heading_spread", self.heading_spread))
 
@@ -331,6 +344,12 @@ class Scenario:
             )
         if self.output.dt > self.duration:
             raise ScenarioError("output.dt", f"expected at most the duration {self.duration}")
+        samples = self.duration / self.output.dt + 2
+        values = samples * (REFERENCE_SIZE + len(self.robots) * STRIDE[CONTROLLER_CODES[self.controller]])
+        if samples > MAX_SAMPLES or values > MAX_SAMPLED_VALUES:
+            raise ScenarioError("output.dt", f"expected at most {MAX_SAMPLES:.0e} samples and {MAX_SAMPLED_VALUES:.0e} "
+                                             f"sampled values, got duration / dt = {samples - 2:.3g} samples of "
+                                             f"{values / samples:.0f} values")
         robots = tuple(self.robots)
         if not robots:
             raise ScenarioError("robots", "expected at least one robot")

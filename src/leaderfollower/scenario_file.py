@@ -61,7 +61,7 @@ TOP_KEYS = (
     "montecarlo",
 )
 OUTPUT_KEYS = ("dt",)
-SOLVER_KEYS = ("rtol", "atol", "engine", "divergence_bound")
+SOLVER_KEYS = ("rtol", "atol", "engine", "divergence_bound", "max_steps")
 EXCITATION_KEYS = ("p", "rho0", "F_threshold")
 MONTECARLO_KEYS = ("runs", "seed", "position_spread", "heading_spread")
 REFERENCE_KEYS = {
@@ -274,6 +274,8 @@ def _solver(data: Mapping[str, Any]) -> Solver:
     for key, item in table.items():
         if key == "engine":
             values[key] = _string(item, "solver.engine")
+        elif key == "max_steps":
+            values[key] = _whole(item, "solver.max_steps")
         else:
             values[key] = _number(item, f"solver.{key}")
     return _make(Solver, "solver", **values)

@@ -30,9 +30,10 @@ from .closedloop import (
 from .layout import REFERENCE_FIELDS, REFERENCE_SIZE, StateLayout
 from .reference import evaluate_signals, signal_bank
 from .results import Result
-from .scenario import Scenario
+from .scenario import Scenario, Solver
 
-STATUS_NAMES = {dop853.FINISHED: "finished", dop853.DIVERGED: "diverged", dop853.FAILED: "failed"}
+STATUS_NAMES = {dop853.FINISHED: "finished", dop853.DIVERGED: "diverged", dop853.FAILED: "failed",
+                dop853.TOO_MANY_STEPS: "failed"}
 
 
 @dataclass(frozen=True)
@@ -51,30 +52,34 @@ class Trajectory:
 
 
 def integrate_compiled(
-    fleet: FleetArrays, y0: np.ndarray, times: np.ndarray, rtol: float, atol: float, bound: float
+    fleet: FleetArrays, y0: np.ndarray, times: np.ndarray, solver: Solver
 ) -> Trajectory:
     """Integrate with the compiled DOP853 port from ``times[0]`` to ``times[-1]``."""
     states = np.empty((times.size, y0.size))
     start = time.perf_counter()
     status, t_stop, bad, count, nfev, accepted, rejected = dop853.integrate(
-        fleet, y0, float(times[0]), float(times[-1]), times, rtol, atol, bound, states
+        fleet, y0, float(times[0]), float(times[-1]), times, solver.rtol, solver.atol, solver.divergence_bound,
+        solver.max_steps, states
     )
     wall = time.perf_counter() - start
     return Trajectory(times[:count], states[:count], status, t_stop, bad, nfev, accepted, rejected, wall)
 
 
 def integrate_scipy(
-    fleet: FleetArrays, y0: np.ndarray, times: np.ndarray, rtol: float, atol: float, bound: float
+    fleet: FleetArrays, y0: np.ndarray, times: np.ndarray, settings: Solver
 ) -> Trajectory:
     """Integrate with SciPy's DOP853, stepping as ``solve_ivp`` does and sampling its dense output."""
     start = time.perf_counter()
-    solver = DOP853(vector_field(fleet, y0.size), times[0], y0, times[-1], rtol=rtol, atol=atol)
+    solver = DOP853(vector_field(fleet, y0.size), times[0], y0, times[-1], rtol=settings.rtol, atol=settings.atol)
     samples: list[np.ndarray] = []
     taken = 0
     accepted = 0
     dense_evaluations = 0
     status, bad = dop853.FINISHED, -1
     while solver.status == "running":
+        if accepted >= settings.max_steps:
+            status = dop853.TOO_MANY_STEPS
+            break
         solver.step()
         if solver.status == "failed":
             status = dop853.FAILED
@@ -85,7 +90,7 @@ def integrate_scipy(
             samples.append(np.atleast_2d(solver.dense_output()(times[taken:reached]).T))
             dense_evaluations += 1
             taken = reached
-        past = np.flatnonzero(~(np.abs(solver.y) <= bound))
+        past = np.flatnonzero(~(np.abs(solver.y) <= settings.divergence_bound))
         if past.size:
             status, bad = dop853.DIVERGED, int(past[0])
             break
@@ -111,14 +116,7 @@ def simulate(scenario: Scenario, engine: str | None = None) -> Result:
     if engine not in ENGINES:
         raise ValueError(f"unknown engine {engine!r} (expected one of {', '.join(ENGINES)})")
     fleet = fleet_arrays(scenario)
-    trajectory = ENGINES[engine](
-        fleet,
-        initial_state(scenario),
-        scenario.sample_times,
-        scenario.solver.rtol,
-        scenario.solver.atol,
-        scenario.solver.divergence_bound,
-    )
+    trajectory = ENGINES[engine](fleet, initial_state(scenario), scenario.sample_times, scenario.solver)
     return build_result(scenario, fleet, trajectory, engine)
 
 
@@ -129,6 +127,9 @@ def failure_message(scenario: Scenario, layout: StateLayout, trajectory: Traject
     when = f"t = {trajectory.t_stop:.6g} s"
     if trajectory.status == dop853.FAILED:
         return f"integration failed at {when}: the step size fell below the spacing of floating-point times"
+    if trajectory.status == dop853.TOO_MANY_STEPS:
+        return (f"integration failed at {when}: {scenario.solver.max_steps} steps taken without reaching the "
+                f"end (see [solver] max_steps)")
     index = trajectory.bad_component
     robot = layout.robot_of(index)
     if index < 0:
