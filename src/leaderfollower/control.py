@@ -11,6 +11,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .model import coriolis_term, inertia_times
+
 _SERIES_BELOW = 2e-2  # |s| under which sinc and its derivative use their Taylor series
 
 
@@ -137,8 +139,9 @@ def known_parameter_control(
     kd: float,
 ) -> tuple[float, float]:
     """``u = M η̇* + C(ω) η* - k_d η̃`` of eq (22)."""
-    mv, mw = m1 * v_star_dot + m2 * omega_star_dot, m2 * v_star_dot + m1 * omega_star_dot
-    return mv + c * omega * omega_star - kd * v_tilde, mw - c * omega * v_star - kd * omega_tilde
+    mv, mw = inertia_times(m1, m2, v_star_dot, omega_star_dot)
+    cv, cw = coriolis_term(c, omega, v_star, omega_star)
+    return mv + cv - kd * v_tilde, mw + cw - kd * omega_tilde
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

@@ -17,7 +17,7 @@ def unicycle_rates(theta: float, v: float, omega: float) -> tuple[float, float, 
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def coriolis_term(c: float, v: float, omega: float, a: float, b: float) -> tuple[float, float]:
+def coriolis_term(c: float, omega: float, a: float, b: float) -> tuple[float, float]:
     """``C(ω) [a, b]`` of eq (3): ``[c ω b, -c ω a]``."""
     return c * omega * b, -c * omega * a
 
@@ -33,7 +33,7 @@ def acceleration(
     m1: float, m2: float, c: float, v: float, omega: float, u1: float, u2: float
 ) -> tuple[float, float]:
     """``η̇ = M⁻¹ (u - C(ω) η)`` of eq (2a): the robot's actual accelerations ``(v̇, ω̇)``."""
-    cv, cw = coriolis_term(c, v, omega, v, omega)
+    cv, cw = coriolis_term(c, omega, v, omega)
     r1, r2 = u1 - cv, u2 - cw
     det = m1 * m1 - m2 * m2
     return (m1 * r1 - m2 * r2) / det, (m1 * r2 - m2 * r1) / det

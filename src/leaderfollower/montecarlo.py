@@ -63,7 +63,8 @@ class Study:
     interrupted: bool = False
 
     def column(self, name: str) -> np.ndarray:
-        return np.array([row[name] for row in self.rows], dtype=float if name not in ("status",) else object)
+        """One numeric column of the table, as an array."""
+        return np.array([row[name] for row in self.rows], dtype=float)
 
     def run_settle_time(self) -> np.ndarray:
         """Per row, the time after which every robot stays settled (inf: some robot never does)."""
