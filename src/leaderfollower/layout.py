@@ -26,12 +26,13 @@ ROBOT_FIELDS = {
     ADAPTIVE: ("x", "y", "theta", "v", "omega", "rho", "m1_hat", "m2_hat", "c_hat"),
 }
 
-# Offsets inside a robot's block, shared by the compiled code (Numba freezes these constants).
-X, Y, THETA = 0, 1, 2
-V, OMEGA = 3, 4
-RHO_KINEMATIC, RHO = 3, 5
-THETA_HAT = 6
-STRIDE = (4, 6, 9)  # block size by controller code
+# Offsets inside a robot's block, derived from the names above, for the compiled code (Numba
+# freezes these constants). The dynamic block is the adaptive one without the estimates.
+assert ROBOT_FIELDS[ADAPTIVE][: len(ROBOT_FIELDS[DYNAMIC])] == ROBOT_FIELDS[DYNAMIC]
+X, Y, THETA, V, OMEGA, RHO = (ROBOT_FIELDS[ADAPTIVE].index(name) for name in ("x", "y", "theta", "v", "omega", "rho"))
+RHO_KINEMATIC = ROBOT_FIELDS[KINEMATIC].index("rho")
+THETA_HAT = ROBOT_FIELDS[ADAPTIVE].index("m1_hat")  # then m2_hat, c_hat
+STRIDE = tuple(len(ROBOT_FIELDS[code]) for code in (KINEMATIC, DYNAMIC, ADAPTIVE))  # block size by controller
 
 
 @dataclass(frozen=True)
