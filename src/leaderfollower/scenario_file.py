@@ -256,57 +256,26 @@ def _section(data: Mapping[str, Any], key: str) -> dict[str, Any] | None:
 # --- sections ------------------------------------------------------------------------------------
 
 
-def _output(data: Mapping[str, Any]) -> Output:
-    table = _section(data, "output")
-    if table is None:
-        return Output()
-    _check_keys(table, "output", OUTPUT_KEYS)
-    values = {key: _number(item, f"output.{key}") for key, item in table.items()}
-    return _make(Output, "output", **values)
+# How each key of a settings table is read (a plain number unless listed here).
+_SETTING_READERS: dict[str, Callable[[Any, str], Any]] = {
+    "solver.engine": _string,
+    "solver.max_steps": _whole,
+    "excitation.p": _expression_text,
+    "montecarlo.runs": _whole,
+    "montecarlo.seed": _whole,
+}
 
 
-def _solver(data: Mapping[str, Any]) -> Solver:
-    table = _section(data, "solver")
-    if table is None:
-        return Solver()
-    _check_keys(table, "solver", SOLVER_KEYS)
-    values: dict[str, Any] = {}
-    for key, item in table.items():
-        if key == "engine":
-            values[key] = _string(item, "solver.engine")
-        elif key == "max_steps":
-            values[key] = _whole(item, "solver.max_steps")
-        else:
-            values[key] = _number(item, f"solver.{key}")
-    return _make(Solver, "solver", **values)
-
-
-def _excitation(data: Mapping[str, Any]) -> Excitation:
-    table = _section(data, "excitation")
-    if table is None:
-        return Excitation()
-    _check_keys(table, "excitation", EXCITATION_KEYS)
-    values: dict[str, Any] = {}
-    for key, item in table.items():
-        if key == "p":
-            values[key] = _expression_text(item, "excitation.p")
-        else:
-            values[key] = _number(item, f"excitation.{key}")
-    return _make(Excitation, "excitation", **values)
-
-
-def _montecarlo(data: Mapping[str, Any]) -> MonteCarlo | None:
-    table = _section(data, "montecarlo")
+def _settings(data: Mapping[str, Any], section: str, cls: type, keys: tuple[str, ...]) -> Any:
+    """An optional settings table ([output], [solver], [excitation], [montecarlo]) as ``cls``;
+    ``None`` when the table is absent."""
+    table = _section(data, section)
     if table is None:
         return None
-    _check_keys(table, "montecarlo", MONTECARLO_KEYS)
-    values: dict[str, Any] = {}
-    for key, item in table.items():
-        if key in ("runs", "seed"):
-            values[key] = _whole(item, f"montecarlo.{key}")
-        else:
-            values[key] = _number(item, f"montecarlo.{key}")
-    return _make(MonteCarlo, "montecarlo", **values)
+    _check_keys(table, section, keys)
+    values = {key: _SETTING_READERS.get(f"{section}.{key}", _number)(item, f"{section}.{key}")
+              for key, item in table.items()}
+    return _make(cls, section, **values)
 
 
 def _reference(data: Mapping[str, Any], base_dir: Path) -> Reference:
@@ -494,13 +463,13 @@ def _build(data: Any, base_dir: Path) -> Scenario:
     name = _string(data["name"], "name", "a scenario name as a string")
     duration = _number(data["duration"], "duration")
     controller = _string(data["controller"], "controller")
-    output = _output(data)
-    solver = _solver(data)
+    output = _settings(data, "output", Output, OUTPUT_KEYS) or Output()
+    solver = _settings(data, "solver", Solver, SOLVER_KEYS) or Solver()
     reference = _reference(data, base_dir)
-    excitation = _excitation(data)
+    excitation = _settings(data, "excitation", Excitation, EXCITATION_KEYS) or Excitation()
     defaults = _defaults(data, excitation.rho0)
     robots = _robots(data, defaults)
-    montecarlo = _montecarlo(data)
+    montecarlo = _settings(data, "montecarlo", MonteCarlo, MONTECARLO_KEYS)
     return Scenario(
         name=name,
         duration=duration,
