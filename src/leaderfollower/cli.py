@@ -16,7 +16,7 @@ from pathlib import Path
 
 from .errors import EXIT_BAD_INPUT, EXIT_NUMERICAL_FAILURE, EXIT_OK, InputError, ScenarioError, one_line
 from .results import Result, write_json
-from .scenario import MonteCarlo, Scenario
+from .scenario import ENGINES, MonteCarlo, Scenario
 
 EXIT_INTERRUPTED = 130
 
@@ -132,7 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Exit codes: 0 success, 2 bad input, 3 numerical failure, 130 interrupted.",
     )
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    engine = {"choices": ("compiled", "scipy"), "default": None, "help": "override [solver] engine"}
+    engine = {"choices": ENGINES, "default": None, "help": "override [solver] engine"}
 
     run = commands.add_parser("run", help="simulate one scenario file", description="Simulate one scenario "
                               "file; write results.npz, summary.json and figures into --out.")
