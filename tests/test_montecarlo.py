@@ -111,13 +111,17 @@ def test_a_diverging_run_is_recorded_and_the_batch_completes(short):
 
 
 def test_interrupting_a_study_keeps_the_runs_finished_so_far(short):
+    calls = []
+
     def stop_after_three(done, total):
+        calls.append(done)
         if done == 3:
             raise KeyboardInterrupt
 
     study = montecarlo(short, runs=40, workers=2, on_run=stop_after_three)
     assert study.interrupted
     assert 3 <= len(study.rows) < 40
+    assert calls == list(range(1, len(study.rows) + 1))  # every kept run reported once
     assert [row["run"] for row in study.rows] == sorted(row["run"] for row in study.rows)
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from .closedloop import TAU, E, fleet_arrays, initial_state, signals_along, state_layout
 from .layout import THETA, X, Y
@@ -140,7 +141,8 @@ def study_columns(scenario: Scenario) -> tuple[str, ...]:
 
 
 class _RunContext:
-    """Everything one process needs to simulate runs of a study and tabulate them."""
+    """What every run of a study shares (fleet arrays, layout, nominal state); ``row`` is
+    thread-safe: each run gets its own signal workspace."""
 
     def __init__(self, scenario: Scenario, spec: MonteCarlo) -> None:
         self.scenario = scenario
@@ -204,8 +206,6 @@ def montecarlo(
     workers = min(workers or os.cpu_count() or 1, spec.runs)
     rows: dict[int, dict[str, Any]] = {}
     interrupted = False
-    from tqdm import tqdm  # noqa: PLC0415
-
     bar = tqdm(total=spec.runs, unit="run", disable=not progress, smoothing=0.1, dynamic_ncols=True)
 
     def record(row: dict[str, Any]) -> None:
@@ -240,8 +240,8 @@ def _run_in_threads(
     interrupted = False
     try:
         for future in as_completed(futures):
-            record(future.result())
             recorded.add(id(future))
+            record(future.result())
     except KeyboardInterrupt:
         interrupted = True
         for future in futures:
@@ -249,6 +249,7 @@ def _run_in_threads(
         pool.shutdown(wait=True)
         for future in futures:
             if id(future) not in recorded and not future.cancelled():
+                recorded.add(id(future))
                 record(future.result())
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
