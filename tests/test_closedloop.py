@@ -100,3 +100,20 @@ def test_adaptive_lyapunov_derivative_is_minus_kd_eta_tilde_squared():
             v_dot = eta_tilde @ M @ eta_tilde_dot + theta_tilde @ rates[i, 6:9] / robot.gains.gamma
             expected = -robot.gains.kd * eta_tilde @ eta_tilde
             assert v_dot == pytest.approx(expected, rel=1e-10, abs=1e-12)
+
+
+def test_vector_field_compiles_without_reference_counting():
+    """No atomic refcount operation in the body of fleet_rhs: it is called ~10^5 times per run, and
+    a callee that may raise (an unpruned error path) once made them half of its cost."""
+    import re
+
+    from numba import njit
+
+    scenario = random_tree_scenario("adaptive", robots=5)
+    fleet, y = fleet_arrays(scenario), initial_state(scenario)
+    fresh = njit(nogil=True, error_model="numpy")(fleet_rhs.py_func)  # the cached one cannot be inspected
+    fresh(0.5, y, fleet, np.empty(y.size), np.empty((5, SIGNAL_COLUMNS)))
+    (ir,) = fresh.inspect_llvm().values()
+    bodies = [f for f in ir.split("\ndefine ") if re.match(r"[^@]*@_ZN\d+leaderfollower10closedloop9fleet_rhs", f)]
+    assert len(bodies) == 1
+    assert "@NRT_incref(" not in bodies[0] and "@NRT_decref(" not in bodies[0]

@@ -53,6 +53,7 @@ class FleetArrays(NamedTuple):
     """A scenario flattened into the arrays the compiled vector field reads."""
 
     controller: int
+    stride: int  # state entries per robot
     parents: np.ndarray  # (N,) leader index, -1 for the reference
     order: np.ndarray  # (N,) topological order
     offsets: np.ndarray  # (N, 2) d_x, d_y
@@ -74,6 +75,7 @@ def fleet_arrays(scenario: Scenario) -> FleetArrays:
     bank = signal_bank(scenario.reference, scenario.excitation)
     return FleetArrays(
         controller=CONTROLLER_CODES[scenario.controller],
+        stride=STRIDE[CONTROLLER_CODES[scenario.controller]],
         parents=scenario.tree.parents.copy(),
         order=scenario.tree.order.copy(),
         offsets=np.array([robot.offset for robot in robots], dtype=float),
@@ -122,7 +124,7 @@ def fleet_rhs(t: float, y: np.ndarray, fleet: FleetArrays, dy: np.ndarray, signa
     dy[0], dy[1], dy[2] = model.unicycle_rates(y[2], v_r, w_r)
 
     controller = fleet.controller
-    stride = STRIDE[controller]
+    stride = fleet.stride
     for i in fleet.order:
         base = REFERENCE_SIZE + i * stride
         leader = fleet.parents[i]

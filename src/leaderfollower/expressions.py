@@ -482,14 +482,18 @@ def pack_signals(
 # --------------------------------------------------------------------------
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def eval_signal(ops, consts, start, index, t, breaks, coeffs, stack):
     """(value, d value/dt) of program ``index`` of a bank at time ``t``.
 
     Forward-mode dual numbers; ``stack`` is a float64 (depth, 2) workspace so
     nothing is allocated.  No bounds checks: pass arrays of one
     :class:`SignalBank` and a stack of at least ``bank.depth`` rows.  IEEE
-    semantics (division by zero gives inf/nan, never an exception).
+    semantics (division by zero gives inf/nan, never an exception) in a
+    caller compiled with ``error_model="numpy"``: the body is inlined into its
+    caller, because a call that may raise keeps Numba from pruning the
+    caller's reference counting (22 atomic increments and as many decrements
+    per vector-field evaluation, half of its cost).
     """
     sp = 0
     for k in range(start[index], start[index + 1]):
@@ -574,14 +578,15 @@ def eval_signal(ops, consts, start, index, t, breaks, coeffs, stack):
             elif op == OP_ABS:
                 value = abs(a)
                 deriv = np.sign(a) * da
-            else:
-                raise ValueError("unknown opcode")
+            else:  # unreachable: pack_signals validates every opcode; no raise keeps callers refcount-free
+                value = np.nan
+                deriv = np.nan
             stack[sp - 1, 0] = value
             stack[sp - 1, 1] = deriv
     return stack[0, 0], stack[0, 1]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _eval_many(ops, consts, start, index, ts, breaks, coeffs, stack, values, derivs):
     """Loop :func:`eval_signal` over a 1-D array of times."""
     for i in range(ts.shape[0]):
