@@ -94,3 +94,34 @@ def test_a_thousand_robot_tree_runs_without_special_handling():
     p_x = result.x[-1, leader] - result.x[-1, follower] + 0.3
     p_y = result.y[-1, leader] - result.y[-1, follower]
     assert result.e[-1, follower, 1] == pytest.approx(np.cos(theta) * p_x + np.sin(theta) * p_y, abs=1e-12)
+
+
+@pytest.mark.parametrize("size", [1, 5, 39, 300])
+def test_blas_intrinsics_give_np_dot_to_the_last_bit(size):
+    """The integrator's direct BLAS calls are np.dot's calls: bit-equal to Numba's np.dot (same
+    library), and to NumPy's within rounding."""
+    from numba import njit
+
+    from leaderfollower._blas import combine_rows, dot_self
+
+    @njit
+    def direct(rows, weights, out):
+        for count in range(1, rows.shape[0] + 1):
+            combine_rows(rows, count, weights, out[count - 1])
+        return dot_self(out[-1])
+
+    @njit
+    def via_np_dot(rows, weights, out):
+        for count in range(1, rows.shape[0] + 1):
+            np.dot(rows[:count].T, weights[:count], out[count - 1])
+        return np.dot(out[-1], out[-1])
+
+    rng = np.random.default_rng(size)
+    rows, weights = rng.normal(size=(16, size)), rng.normal(size=16)
+    ours, numba_dot = np.empty((16, size)), np.empty((16, size))
+    square = direct(rows, weights, ours)
+    assert square == via_np_dot(rows, weights, numba_dot)
+    np.testing.assert_array_equal(ours, numba_dot)
+    numpy_dot = np.array([np.dot(rows[:count].T, weights[:count]) for count in range(1, 17)])
+    np.testing.assert_allclose(ours, numpy_dot, rtol=1e-13, atol=1e-13)
+    assert square == pytest.approx(np.dot(numpy_dot[-1], numpy_dot[-1]), rel=1e-14)

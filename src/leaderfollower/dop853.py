@@ -12,6 +12,7 @@ import numpy as np
 from numba import njit
 from scipy.integrate._ivp import dop853_coefficients as _tableau
 
+from ._blas import combine_rows, dot_self
 from .closedloop import SIGNAL_COLUMNS, FleetArrays, fleet_rhs
 
 N_STAGES = _tableau.N_STAGES  # 12
@@ -37,19 +38,20 @@ accepted steps than allowed."""
 @njit(cache=True, nogil=True, error_model="numpy")
 def _rms(x: np.ndarray) -> float:
     """RMS norm as SciPy computes it: ``np.linalg.norm(x) / x.size ** 0.5``."""
-    return np.sqrt(np.dot(x, x)) / x.size**0.5
+    return np.sqrt(dot_self(x)) / x.size**0.5
 
 
-# SciPy forms every linear combination of stages with ``np.dot``; so does this port (Numba calls
-# the same BLAS), so that the two agree to the last bit and take the same accept/reject decisions
-# even where the vector field is discontinuous (F of eq (12) switching on and off). The products
-# are written into preallocated arrays: the hot loop allocates nothing.
+# SciPy forms every linear combination of stages with ``np.dot``; this port makes the same BLAS
+# calls (leaderfollower._blas: np.dot's own dgemv/ddot, without its wrapper's views and checks),
+# so that the two agree to the last bit and take the same accept/reject decisions even where the
+# vector field is discontinuous (F of eq (12) switching on and off). The products are written into
+# preallocated arrays: the hot loop allocates nothing.
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _stage_state(K: np.ndarray, y: np.ndarray, s: int, h: float, work: np.ndarray, out: np.ndarray) -> None:
     """``out = y + np.dot(K[:s].T, A[s, :s]) * h``: the state at which stage s is evaluated."""
-    np.dot(K[:s].T, A[s, :s], work)
+    combine_rows(K, s, A[s], work)
     for j in range(y.size):
         out[j] = y[j] + work[j] * h
 
@@ -146,7 +148,7 @@ def integrate(
             for s in range(1, N_STAGES):
                 _stage_state(K, y, s, h, combination, y_stage)
                 fleet_rhs(t + C[s] * h, y_stage, fleet, K[s], signals)
-            np.dot(K[:N_STAGES].T, B, combination)
+            combine_rows(K, N_STAGES, B, combination)
             for j in range(n):
                 y_new[j] = y[j] + h * combination[j]
             fleet_rhs(t + h, y_new, fleet, K[N_STAGES], signals)
@@ -154,13 +156,13 @@ def integrate(
 
             for j in range(n):
                 scale[j] = atol + max(abs(y[j]), abs(y_new[j])) * rtol
-            np.dot(K[: N_STAGES + 1].T, E5, err5)
-            np.dot(K[: N_STAGES + 1].T, E3, err3)
+            combine_rows(K, N_STAGES + 1, E5, err5)
+            combine_rows(K, N_STAGES + 1, E3, err3)
             for j in range(n):
                 err5[j] /= scale[j]
                 err3[j] /= scale[j]
-            e5 = np.sqrt(np.dot(err5, err5)) ** 2
-            e3 = np.sqrt(np.dot(err3, err3)) ** 2
+            e5 = np.sqrt(dot_self(err5)) ** 2
+            e3 = np.sqrt(dot_self(err3)) ** 2
             if e5 == 0.0 and e3 == 0.0:
                 error_norm = 0.0
             else:
