@@ -30,6 +30,9 @@ MIN_FACTOR = 0.2
 MAX_FACTOR = 10.0
 ERROR_EXPONENT = -1.0 / 8.0  # -1 / (error estimator order + 1)
 
+# The stages call the vector field 10^5 times a run; this copy is inlined into the stage loop.
+_stage_rhs = njit(nogil=True, error_model="numpy", inline="always")(fleet_rhs.py_func)
+
 FINISHED, DIVERGED, FAILED, TOO_MANY_STEPS = 0, 1, 2, 3
 """Status codes: reached the end; state non-finite or past the bound; step size underflow; more
 accepted steps than allowed."""
@@ -147,7 +150,7 @@ def integrate(
             K[0] = f
             for s in range(1, N_STAGES):
                 _stage_state(K, y, s, h, combination, y_stage)
-                fleet_rhs(t + C[s] * h, y_stage, fleet, K[s], signals)
+                _stage_rhs(t + C[s] * h, y_stage, fleet, K[s], signals)
             combine_rows(K, N_STAGES, B, combination)
             for j in range(n):
                 y_new[j] = y[j] + h * combination[j]
