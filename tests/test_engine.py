@@ -125,3 +125,17 @@ def test_blas_intrinsics_give_np_dot_to_the_last_bit(size):
     numpy_dot = np.array([np.dot(rows[:count].T, weights[:count]) for count in range(1, 17)])
     np.testing.assert_allclose(ours, numpy_dot, rtol=1e-13, atol=1e-13)
     assert square == pytest.approx(np.dot(numpy_dot[-1], numpy_dot[-1]), rel=1e-14)
+
+
+def test_blas_intrinsics_refuse_arrays_whose_layout_blas_would_misread():
+    from numba import njit
+    from numba.core.errors import TypingError
+
+    from leaderfollower._blas import combine_rows
+
+    @njit
+    def strided(rows, weights, out):
+        combine_rows(rows[:, ::2], 2, weights, out)
+
+    with pytest.raises(TypingError):
+        strided(np.ones((4, 6)), np.ones(4), np.empty(3))

@@ -6,8 +6,8 @@ call it builds array views and checks shapes that may raise, and in a loop run 1
 simulation their atomic reference counting cost as much as the products. These intrinsics pass the
 arrays' data pointers straight to the BLAS entry points Numba's ``np.dot`` itself uses
 (``numba_xxgemv``, ``numba_xxdot``: SciPy's BLAS), with the same arguments, so the results are
-those of ``np.dot``. Arguments are not checked: callers pass C-contiguous float64 arrays of
-matching sizes.
+those of ``np.dot``. Only C-contiguous float64 arrays type-check; their sizes are not checked:
+``weights`` must have at least ``count`` entries and ``out`` as many as ``rows`` has columns.
 """
 
 from __future__ import annotations
@@ -25,6 +25,15 @@ _INT = ir.IntType(32)
 _POINTER = cgutils.voidptr_t
 
 
+def _contiguous(array_type, ndim: int) -> bool:
+    return (
+        isinstance(array_type, types.Array)
+        and array_type.ndim == ndim
+        and array_type.dtype == types.float64
+        and array_type.layout == "C"
+    )
+
+
 def _data(context, builder, array_type, value):
     return builder.bitcast(context.make_array(array_type)(context, builder, value).data, _POINTER)
 
@@ -37,8 +46,8 @@ def _slot(context, builder, value: float):
 def combine_rows(typingctx, rows, count, weights, out):
     """``out[:] = np.dot(rows[:count].T, weights[:count])`` for ``rows`` of shape (k, n), as one
     ``dgemv('n')`` on the Fortran-ordered (n, count) transpose, exactly as ``np.dot`` calls it."""
-    if not (isinstance(rows, types.Array) and rows.ndim == 2 and rows.dtype == types.float64):
-        return None
+    if not (_contiguous(rows, 2) and _contiguous(weights, 1) and _contiguous(out, 1)):
+        return None  # no typing: only C-contiguous float64 arrays have the layout passed to BLAS
     signature = types.void(rows, count, weights, out)
 
     def codegen(context, builder, sig, args):
@@ -65,7 +74,7 @@ def combine_rows(typingctx, rows, count, weights, out):
 @intrinsic
 def dot_self(typingctx, vector):
     """``np.dot(x, x)`` of a contiguous float64 vector, by the same ``ddot`` call as ``np.dot``."""
-    if not (isinstance(vector, types.Array) and vector.ndim == 1 and vector.dtype == types.float64):
+    if not _contiguous(vector, 1):
         return None
     signature = types.float64(vector)
 
