@@ -48,12 +48,15 @@ ACCEL = 18  # actual v̇, ω̇ (η̇* for the kinematic controller)
 RHO_DOT = 20  # ρ̇ (11)
 SIGNAL_COLUMNS = 21
 
+# Block sizes by controller code as an array: indexing the STRIDE tuple by a runtime code adds a
+# path that may raise, which keeps Numba from pruning reference counting in fleet_rhs.
+_STRIDES = np.array(STRIDE)
+
 
 class FleetArrays(NamedTuple):
     """A scenario flattened into the arrays the compiled vector field reads."""
 
     controller: int
-    stride: int  # state entries per robot
     parents: np.ndarray  # (N,) leader index, -1 for the reference
     order: np.ndarray  # (N,) topological order
     offsets: np.ndarray  # (N, 2) d_x, d_y
@@ -75,7 +78,6 @@ def fleet_arrays(scenario: Scenario) -> FleetArrays:
     bank = signal_bank(scenario.reference, scenario.excitation)
     return FleetArrays(
         controller=CONTROLLER_CODES[scenario.controller],
-        stride=STRIDE[CONTROLLER_CODES[scenario.controller]],
         parents=scenario.tree.parents.copy(),
         order=scenario.tree.order.copy(),
         offsets=np.array([robot.offset for robot in robots], dtype=float),
@@ -124,7 +126,7 @@ def fleet_rhs(t: float, y: np.ndarray, fleet: FleetArrays, dy: np.ndarray, signa
     dy[0], dy[1], dy[2] = model.unicycle_rates(y[2], v_r, w_r)
 
     controller = fleet.controller
-    stride = fleet.stride
+    stride = _STRIDES[controller]
     for i in fleet.order:
         base = REFERENCE_SIZE + i * stride
         leader = fleet.parents[i]
