@@ -23,10 +23,14 @@ from numba import njit
 from scipy.integrate import solve_ivp
 
 import leaderfollower as lf
-from leaderfollower.bundled import bundled_scenario
-from leaderfollower.closedloop import SIGNAL_COLUMNS, fleet_arrays, fleet_rhs, initial_state
-from leaderfollower.montecarlo import montecarlo
-from leaderfollower.scenario import InitialState, MonteCarlo, Robot, Solver
+from leaderfollower.core.closedloop import (
+    SIGNAL_COLUMNS,
+    fleet_rhs,
+)
+from leaderfollower.engine.fleet import fleet_arrays, initial_state
+from leaderfollower.scenario.bundled import bundled_scenario
+from leaderfollower.scenario.types import InitialState, MonteCarlo, Robot, Solver
+from leaderfollower.studies.montecarlo import montecarlo
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from plain_model import PlainFleet, plain_vector_field  # noqa: E402

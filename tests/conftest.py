@@ -9,8 +9,8 @@ import pytest
 from plain_model import PlainFleet
 
 from leaderfollower import load_scenario
-from leaderfollower.bundled import bundled_scenario
-from leaderfollower.scenario import (
+from leaderfollower.scenario.bundled import bundled_scenario
+from leaderfollower.scenario.types import (
     ExpressionReference,
     Gains,
     InitialState,

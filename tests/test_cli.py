@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from leaderfollower import cli
-from leaderfollower.bundled import bundled_scenario, bundled_scenarios
+from leaderfollower.scenario.bundled import bundled_scenario, bundled_scenarios
 
 TIMEOUT = 300  # seconds; a hung run fails instead of blocking the suite
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

@@ -9,7 +9,7 @@ import pytest
 from conftest import p_by_hand, pe_by_hand, plain_fleet, random_tree_scenario, vanishing_by_hand
 from plain_model import plain_signals, plain_vector_field
 
-from leaderfollower.closedloop import (
+from leaderfollower.core.closedloop import (
     E_DOT,
     ETA_STAR,
     ETA_STAR_DOT,
@@ -17,12 +17,10 @@ from leaderfollower.closedloop import (
     SIGNAL_COLUMNS,
     E,
     U,
-    fleet_arrays,
     fleet_rhs,
-    initial_state,
-    state_layout,
 )
-from leaderfollower.scenario import VanishingReference
+from leaderfollower.engine.fleet import fleet_arrays, initial_state, state_layout
+from leaderfollower.scenario.types import VanishingReference
 
 CONTROLLERS = ("kinematic", "dynamic", "adaptive")
 
@@ -114,6 +112,6 @@ def test_vector_field_compiles_without_reference_counting():
     fresh = njit(nogil=True, error_model="numpy")(fleet_rhs.py_func)  # the cached one cannot be inspected
     fresh(0.5, y, fleet, np.empty(y.size), np.empty((5, SIGNAL_COLUMNS)))
     (ir,) = fresh.inspect_llvm().values()
-    bodies = [f for f in ir.split("\ndefine ") if re.match(r"[^@]*@_ZN\d+leaderfollower10closedloop9fleet_rhs", f)]
+    bodies = [f for f in ir.split("\ndefine ") if re.match(r"[^@]*@_ZN\d+leaderfollower4core10closedloop9fleet_rhs", f)]
     assert len(bodies) == 1
     assert "@NRT_incref(" not in bodies[0] and "@NRT_decref(" not in bodies[0]

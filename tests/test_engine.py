@@ -10,8 +10,11 @@ from conftest import random_tree_scenario
 from scipy.integrate import solve_ivp
 
 from leaderfollower import simulate
-from leaderfollower.closedloop import fleet_arrays, initial_state, vector_field
-from leaderfollower.simulation import integrate_compiled
+from leaderfollower.core.closedloop import (
+    vector_field,
+)
+from leaderfollower.engine.fleet import fleet_arrays, initial_state
+from leaderfollower.engine.simulation import integrate_compiled
 
 
 def scipy_reference(scenario):
@@ -72,7 +75,7 @@ def test_tighter_tolerance_converges_to_the_same_trajectory(paper):
 
 def test_a_thousand_robot_tree_runs_without_special_handling():
     """N = 1000 in a binary tree behind the reference (dynamic controller: 6003 state components)."""
-    from leaderfollower.scenario import ExpressionReference, InitialState, Output, Robot, Scenario
+    from leaderfollower.scenario.types import ExpressionReference, InitialState, Output, Robot, Scenario
 
     rng = np.random.default_rng(0)
     robots = tuple(
@@ -102,7 +105,7 @@ def test_blas_intrinsics_give_np_dot_to_the_last_bit(size):
     library), and to NumPy's within rounding."""
     from numba import njit
 
-    from leaderfollower._blas import combine_rows, dot_self
+    from leaderfollower.engine._blas import combine_rows, dot_self
 
     @njit
     def direct(rows, weights, out):
@@ -131,7 +134,7 @@ def test_blas_intrinsics_refuse_arrays_whose_layout_blas_would_misread():
     from numba import njit
     from numba.core.errors import TypingError
 
-    from leaderfollower._blas import combine_rows
+    from leaderfollower.engine._blas import combine_rows
 
     @njit
     def strided(rows, weights, out):

@@ -1,4 +1,4 @@
-"""Tests for leaderfollower.expressions: safe parsing, exact derivatives, splines."""
+"""Tests for leaderfollower.signals.expressions: safe parsing, exact derivatives, splines."""
 
 import math
 
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.interpolate import CubicSpline, PPoly
 
-from leaderfollower.expressions import (
+from leaderfollower.signals.expressions import (
     MAX_DEPTH,
     OP_CONST,
     OP_POW,

@@ -10,18 +10,17 @@ from conftest import random_tree_scenario
 from scipy.integrate import simpson
 
 from leaderfollower import simulate
-from leaderfollower.closedloop import (
+from leaderfollower.core.closedloop import (
     E_DOT,
     ETA,
     ETA_STAR,
     ETA_STAR_DOT,
     E,
-    fleet_arrays,
-    initial_state,
     signals_along,
 )
-from leaderfollower.scenario import ExpressionReference, Output, Solver
-from leaderfollower.simulation import integrate_compiled
+from leaderfollower.engine.fleet import fleet_arrays, initial_state
+from leaderfollower.engine.simulation import integrate_compiled
+from leaderfollower.scenario.types import ExpressionReference, Output, Solver
 
 
 def finely_sampled(scenario, duration, dt, rtol=1e-11, atol=1e-13):

@@ -15,10 +15,17 @@ import numpy as np
 import pytest
 
 from leaderfollower import simulate
-from leaderfollower.bundled import bundled_scenario
-from leaderfollower.montecarlo import initial_conditions, montecarlo, run_scenario, write_study
-from leaderfollower.results import SETTLE_TOLERANCE
-from leaderfollower.scenario import MonteCarlo, Output
+from leaderfollower.engine.results import SETTLE_TOLERANCE
+from leaderfollower.scenario.bundled import bundled_scenario
+from leaderfollower.scenario.types import MonteCarlo, Output
+from leaderfollower.studies.montecarlo import (
+    initial_conditions,
+    montecarlo,
+    run_scenario,
+    slowest_results,
+    write_study,
+)
+from leaderfollower.views.plots import montecarlo_figures
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +82,8 @@ def test_a_run_resimulated_alone_gives_the_outcome_it_had_in_the_batch(short, tm
 
 def test_summary_agrees_with_a_recount_of_the_table(short, tmp_path):
     study = montecarlo(short, runs=8, workers=2)
-    write_study(study, tmp_path, slowest=2)
+    write_study(study, tmp_path)
+    montecarlo_figures(study, slowest_results(study, 2), tmp_path)
     rows = read_csv(tmp_path / "runs.csv")
     summary = json.loads((tmp_path / "summary.json").read_text())
     names = [r.name for r in short.robots]

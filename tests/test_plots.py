@@ -1,4 +1,4 @@
-"""Tests for leaderfollower.plots and leaderfollower.report, on synthetic results only."""
+"""Tests for leaderfollower.views.plots and leaderfollower.views.report, on synthetic results only."""
 
 from __future__ import annotations
 
@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from leaderfollower import plots
-from leaderfollower.plots import Figure, paper_figures, run_figures
-from leaderfollower.report import MISSING, format_summary_table, write_index
-from leaderfollower.results import Result
+from leaderfollower.engine.results import Result
+from leaderfollower.views import plots
+from leaderfollower.views.plots import Figure, paper_figures, run_figures
+from leaderfollower.views.report import MISSING, format_summary_table, write_index
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 PARAMS = (0.6227, -0.2577, 0.2025)
@@ -178,7 +178,7 @@ def test_no_pyplot_and_no_backend_switch(tmp_path):
     code = (
         "import sys, matplotlib; from pathlib import Path;"
         "sys.path.insert(0, 'tests'); from test_plots import make_result;"
-        "from leaderfollower.plots import run_figures;"
+        "from leaderfollower.views.plots import run_figures;"
         f"run_figures(make_result('adaptive'), Path({str(tmp_path)!r}));"
         "assert 'matplotlib.pyplot' not in sys.modules, 'pyplot imported';"
         "from matplotlib import rcsetup;"

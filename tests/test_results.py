@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from leaderfollower import simulate
-from leaderfollower.results import SETTLE_TOLERANCE, Result, outcome
+from leaderfollower.engine.results import SETTLE_TOLERANCE, Result, outcome
 
 
 def test_settle_time_is_the_first_time_from_which_the_error_stays_small():

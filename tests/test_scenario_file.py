@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from leaderfollower.errors import ScenarioError
-from leaderfollower.scenario import (
+from leaderfollower.scenario.toml import load_scenario, scenario_from_dict, with_overrides
+from leaderfollower.scenario.types import (
     Excitation,
     ExpressionReference,
     Gains,
@@ -26,9 +27,8 @@ from leaderfollower.scenario import (
     TableReference,
     VanishingReference,
 )
-from leaderfollower.scenario_file import load_scenario, scenario_from_dict, with_overrides
 
-SCENARIOS = Path(str(files("leaderfollower") / "scenarios"))
+SCENARIOS = Path(str(files("leaderfollower.scenario") / "files"))
 BUNDLED = sorted(path.name for path in SCENARIOS.glob("*.toml"))
 
 PAPER_OFFSETS = [(0.0, 0.0), (-1.0, 0.0), (0.5, -0.5), (0.0, 1.0)]

@@ -14,9 +14,9 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from .errors import EXIT_BAD_INPUT, EXIT_NUMERICAL_FAILURE, EXIT_OK, InputError, ScenarioError, one_line
-from .results import Result, write_json
-from .scenario import ENGINES, MonteCarlo, Scenario
+from leaderfollower.engine.results import Result, write_json
+from leaderfollower.errors import EXIT_BAD_INPUT, EXIT_NUMERICAL_FAILURE, EXIT_OK, InputError, ScenarioError, one_line
+from leaderfollower.scenario.types import ENGINES, MonteCarlo, Scenario
 
 EXIT_INTERRUPTED = 130
 
@@ -35,7 +35,7 @@ def _output_dir(path: Path) -> Path:
 
 def write_run(result: Result, out: Path) -> list:
     """Write what ``leaderfollower run`` writes for one result into ``out``: npz, summary, figures."""
-    from .plots import run_figures  # noqa: PLC0415 (Matplotlib only when figures are drawn)
+    from leaderfollower.views.plots import run_figures  # noqa: PLC0415 (Matplotlib only when figures are drawn)
 
     out.mkdir(parents=True, exist_ok=True)
     result.save(out / "results.npz")
@@ -44,7 +44,7 @@ def write_run(result: Result, out: Path) -> list:
 
 
 def _report(result: Result) -> None:
-    from .report import format_summary_table  # noqa: PLC0415
+    from leaderfollower.views.report import format_summary_table  # noqa: PLC0415
 
     print(format_summary_table(result.summary()))
     if not result.ok:
@@ -52,13 +52,13 @@ def _report(result: Result) -> None:
 
 
 def _simulate(scenario: Scenario, engine: str | None) -> Result:
-    from .simulation import simulate  # noqa: PLC0415
+    from leaderfollower.engine.simulation import simulate  # noqa: PLC0415
 
     return simulate(scenario, engine=engine)
 
 
 def command_run(args: argparse.Namespace) -> int:
-    from .scenario_file import load_scenario  # noqa: PLC0415
+    from leaderfollower.scenario.toml import load_scenario  # noqa: PLC0415
 
     scenario = load_scenario(args.scenario)
     out = _output_dir(args.out)
@@ -69,10 +69,10 @@ def command_run(args: argparse.Namespace) -> int:
 
 
 def command_reproduce(args: argparse.Namespace) -> int:
-    from .bundled import bundled_scenarios  # noqa: PLC0415
-    from .plots import Figure, paper_figures  # noqa: PLC0415
-    from .report import write_index  # noqa: PLC0415
-    from .scenario_file import load_scenario  # noqa: PLC0415
+    from leaderfollower.scenario.bundled import bundled_scenarios  # noqa: PLC0415
+    from leaderfollower.scenario.toml import load_scenario  # noqa: PLC0415
+    from leaderfollower.views.plots import Figure, paper_figures  # noqa: PLC0415
+    from leaderfollower.views.report import write_index  # noqa: PLC0415
 
     out = _output_dir(args.out)
     scenarios = [load_scenario(path) for path in bundled_scenarios()]
@@ -105,14 +105,16 @@ def _study_spec(scenario: Scenario, args: argparse.Namespace) -> MonteCarlo:
 
 
 def command_montecarlo(args: argparse.Namespace) -> int:
-    from .montecarlo import montecarlo, write_study  # noqa: PLC0415
-    from .scenario_file import load_scenario  # noqa: PLC0415
+    from leaderfollower.scenario.toml import load_scenario  # noqa: PLC0415
+    from leaderfollower.studies.montecarlo import montecarlo, slowest_results, write_study  # noqa: PLC0415
+    from leaderfollower.views.plots import montecarlo_figures  # noqa: PLC0415
 
     scenario = load_scenario(args.scenario)
     spec = _study_spec(scenario, args)
     out = _output_dir(args.out)
     study = montecarlo(scenario, spec.runs, spec.seed, args.workers, progress=not args.no_progress)
     write_study(study, out)
+    montecarlo_figures(study, slowest_results(study), out)
     summary = study.summary()
     print(
         f"{summary['runs']} of {spec.runs} runs, {100 * (summary['fraction_converged'] or 0):.1f}% converged "

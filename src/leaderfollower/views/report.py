@@ -1,6 +1,6 @@
 """A static HTML index of the figures and run summaries, and the same summaries as terminal text.
 
-The summaries are the dicts of :meth:`leaderfollower.results.Result.summary`. All text placed in
+The summaries are the dicts of :meth:`leaderfollower.engine.results.Result.summary`. All text placed in
 the page is escaped (scenario names and messages come from users); the page needs no external CSS
 or JavaScript.
 """
@@ -17,7 +17,7 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 from urllib.parse import quote
 
-from .plots import Figure
+from leaderfollower.views.plots import Figure
 
 DEFAULT_TITLE = "leaderfollower: reproduction of Maghenem, Loría & Panteley"
 MISSING = "—"

@@ -21,11 +21,12 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from .closedloop import TAU, E, fleet_arrays, initial_state, signals_along, state_layout
-from .layout import THETA, X, Y
-from .results import SETTLE_TOLERANCE, outcome, write_json
-from .scenario import InitialState, MonteCarlo, Scenario
-from .simulation import ENGINES, STATUS_NAMES, failure_message, simulate
+from leaderfollower.core.closedloop import TAU, E, signals_along
+from leaderfollower.core.layout import THETA, X, Y
+from leaderfollower.engine.fleet import fleet_arrays, initial_state, state_layout
+from leaderfollower.engine.results import SETTLE_TOLERANCE, Result, outcome, write_json
+from leaderfollower.engine.simulation import ENGINES, STATUS_NAMES, failure_message, simulate
+from leaderfollower.scenario.types import InitialState, MonteCarlo, Scenario
 
 RUN_STATUS = {"finished": "ok", "diverged": "diverged", "failed": "failed"}
 ROBOT_COLUMNS = ("x0", "y0", "theta0", "final_e", "settle_time", "peak_tau")
@@ -256,12 +257,13 @@ def _run_in_threads(
     return interrupted
 
 
-def write_study(study: Study, out: Path, slowest: int = 5) -> list:
-    """Write ``runs.csv``, ``summary.json`` and the study's figures into ``out``."""
-    from .plots import montecarlo_figures  # noqa: PLC0415
-
+def write_study(study: Study, out: Path) -> list[Path]:
+    """Write the study's tables into ``out``: ``runs.csv`` and ``summary.json`` (figures are drawn
+    by :func:`leaderfollower.views.plots.montecarlo_figures`)."""
     out.mkdir(parents=True, exist_ok=True)
-    study.write_csv(out / "runs.csv")
-    write_json(out / "summary.json", study.summary())
-    slow = {run: simulate(run_scenario(study.scenario, study.spec, run)) for run in study.slowest(slowest)}
-    return montecarlo_figures(study, slow, out)
+    return [study.write_csv(out / "runs.csv"), write_json(out / "summary.json", study.summary())]
+
+
+def slowest_results(study: Study, count: int = 5) -> dict[int, Result]:
+    """The full results of the study's ``count`` slowest runs, rerun alone, by run id."""
+    return {run: simulate(run_scenario(study.scenario, study.spec, run)) for run in study.slowest(count)}

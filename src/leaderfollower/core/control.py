@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .model import coriolis_term, inertia_times
+from leaderfollower.core.model import coriolis_term, inertia_times
 
 _SERIES_BELOW = 2e-2  # |s| under which sinc and its derivative use their Taylor series
 

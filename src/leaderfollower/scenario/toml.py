@@ -26,8 +26,8 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from .errors import ScenarioError
-from .scenario import (
+from leaderfollower.errors import ScenarioError
+from leaderfollower.scenario.types import (
     Excitation,
     ExpressionReference,
     Gains,

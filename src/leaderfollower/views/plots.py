@@ -5,7 +5,7 @@ Every figure is drawn on a :class:`matplotlib.figure.Figure` created directly (n
 the global backend) and cleared at once, so that no figure outlives its call.
 
 There is one drawing function per kind of plot (``draw_*``, each taking a Matplotlib figure and a
-:class:`~leaderfollower.results.Result`); :func:`run_figures` and :func:`paper_figures` only choose
+:class:`~leaderfollower.engine.results.Result`); :func:`run_figures` and :func:`paper_figures` only choose
 file names, captions and which result feeds which plot.
 """
 
@@ -22,7 +22,7 @@ from matplotlib.collections import PolyCollection
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure as MplFigure
 
-from .results import Result
+from leaderfollower.engine.results import Result
 
 LOG_FLOOR = 1e-16
 """Values below this (zeros included) are drawn at this floor on logarithmic axes."""
@@ -485,7 +485,7 @@ def draw_slowest_runs(fig: MplFigure, slow: Mapping[int, Result]) -> None:
 
 
 def montecarlo_figures(study, slow: Mapping[int, Result], outdir: Path) -> list[Figure]:
-    """Write the figures of a Monte-Carlo study (see :mod:`leaderfollower.montecarlo`) into ``outdir``."""
+    """Write the figures of a Monte-Carlo study (see :mod:`leaderfollower.studies.montecarlo`) into ``outdir``."""
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     name = study.scenario.name

@@ -14,11 +14,9 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from . import control, model
-from .expressions import eval_signal
-from .layout import (
+from leaderfollower.core import control, model
+from leaderfollower.core.layout import (
     ADAPTIVE,
-    CONTROLLER_CODES,
     KINEMATIC,
     OMEGA,
     REFERENCE_SIZE,
@@ -27,13 +25,12 @@ from .layout import (
     STRIDE,
     THETA,
     THETA_HAT,
-    StateLayout,
     V,
     X,
     Y,
 )
-from .reference import SIGNAL_OMEGA, SIGNAL_P, SIGNAL_V, signal_bank
-from .scenario import Scenario
+from leaderfollower.signals.expressions import eval_signal
+from leaderfollower.signals.reference import SIGNAL_OMEGA, SIGNAL_P, SIGNAL_V
 
 # Columns of the per-robot signal table filled by every evaluation of the vector field.
 E = 0  # e_θ, e_x, e_y (5)
@@ -70,49 +67,6 @@ class FleetArrays(NamedTuple):
     breaks: np.ndarray
     coeffs: np.ndarray
     stack: np.ndarray  # workspace of the signal evaluator
-
-
-def fleet_arrays(scenario: Scenario) -> FleetArrays:
-    """Flatten a validated scenario for the compiled vector field."""
-    robots = scenario.robots
-    bank = signal_bank(scenario.reference, scenario.excitation)
-    return FleetArrays(
-        controller=CONTROLLER_CODES[scenario.controller],
-        parents=scenario.tree.parents.copy(),
-        order=scenario.tree.order.copy(),
-        offsets=np.array([robot.offset for robot in robots], dtype=float),
-        params=np.array([robot.params.as_array() for robot in robots], dtype=float),
-        gains=np.array([robot.gains.as_array() for robot in robots], dtype=float),
-        b_inverse=np.array([np.linalg.inv(np.array(robot.B)) for robot in robots], dtype=float),
-        f_threshold=float(scenario.excitation.F_threshold),
-        ops=bank.ops,
-        consts=bank.consts,
-        start=bank.start,
-        breaks=bank.breaks,
-        coeffs=bank.coeffs,
-        stack=np.empty((max(bank.depth, 1), 2)),
-    )
-
-
-def state_layout(scenario: Scenario) -> StateLayout:
-    return StateLayout(CONTROLLER_CODES[scenario.controller], len(scenario.robots))
-
-
-def initial_state(scenario: Scenario) -> np.ndarray:
-    """The state vector at t = 0: reference at its start pose, robots at their initial states."""
-    layout = state_layout(scenario)
-    y0 = np.zeros(layout.size)
-    y0[:REFERENCE_SIZE] = scenario.reference.start
-    blocks = layout.blocks(y0)
-    for i, robot in enumerate(scenario.robots):
-        blocks[i, X], blocks[i, Y], blocks[i, THETA] = robot.initial.x, robot.initial.y, robot.initial.theta
-        if layout.controller == KINEMATIC:
-            blocks[i, RHO_KINEMATIC] = robot.rho0
-            continue
-        blocks[i, V], blocks[i, OMEGA], blocks[i, RHO] = robot.initial.v, robot.initial.omega, robot.rho0
-        if layout.controller == ADAPTIVE:
-            blocks[i, THETA_HAT : THETA_HAT + 3] = robot.estimate0
-    return y0
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

@@ -1,4 +1,4 @@
-"""The scenario files shipped with the package (``scenarios/`` in the source tree)."""
+"""The scenario files shipped with the package (``scenario/files/``; ``scenarios/`` at the repository root)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ PAPER_SCENARIOS = (
 
 def scenarios_dir() -> Path:
     """Folder holding the bundled ``*.toml`` scenarios (inside the installed package)."""
-    return Path(str(files("leaderfollower") / "scenarios"))
+    return Path(str(files("leaderfollower.scenario") / "files"))
 
 
 def bundled_scenarios() -> list[Path]:

@@ -1,30 +1,24 @@
 """Reference velocities ``v_r(t), ω_r(t)`` of eq (4) and the excitation ``p(t)``, as compiled signals.
 
-Every kind of reference becomes a :class:`~leaderfollower.expressions.SignalBank` of three
+Every kind of reference becomes a :class:`~leaderfollower.signals.expressions.SignalBank` of three
 programs, in this order: ``v_r``, ``ω_r``, ``p``. The compiled vector field evaluates them with
 their exact time derivatives, so it never needs to know which kind of reference it follows.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from .expressions import (
+from leaderfollower.signals.expressions import (
     Program,
     SignalBank,
     compile_expression,
     evaluate_bank,
     pack_signals,
     spline_program,
-)
-from .scenario import (
-    Excitation,
-    ExpressionReference,
-    Reference,
-    SetpointReference,
-    TableReference,
-    VanishingReference,
 )
 
 SIGNAL_V, SIGNAL_OMEGA, SIGNAL_P = 0, 1, 2
@@ -36,21 +30,28 @@ def _vanishing(rate: float, initial: float) -> Program:
     return compile_expression(f"{initial!r} / sqrt(1 + {2.0 * float(rate) * initial * initial!r} * t)")
 
 
-def signal_bank(reference: Reference, excitation: Excitation) -> SignalBank:
-    """Compile ``v_r``, ``ω_r`` and ``p`` of a scenario into one bank of programs."""
-    p = compile_expression(excitation.p)
-    if isinstance(reference, ExpressionReference):
+def signal_bank(reference: Any, p: str) -> SignalBank:
+    """Compile ``v_r``, ``ω_r`` and the excitation ``p`` into one bank of programs.
+
+    ``reference`` is any object with the fields of its ``kind`` (the scenario's reference types
+    have them): ``expression``: ``v``, ``omega`` (expressions of t); ``vanishing``: ``a, b, v0,
+    omega0``; ``setpoint``: none; ``table``: ``t, v, omega`` samples. Signals know nothing of
+    scenarios, so the scenario layer can validate its references with them.
+    """
+    program = compile_expression(p)
+    kind = getattr(reference, "kind", None)
+    if kind == "expression":
         v, omega = compile_expression(reference.v), compile_expression(reference.omega)
-    elif isinstance(reference, VanishingReference):
+    elif kind == "vanishing":
         v, omega = _vanishing(reference.a, reference.v0), _vanishing(reference.b, reference.omega0)
-    elif isinstance(reference, SetpointReference):
+    elif kind == "setpoint":
         v = omega = compile_expression("0")
-    elif isinstance(reference, TableReference):
+    elif kind == "table":
         spline = CubicSpline(np.asarray(reference.t), np.column_stack([reference.v, reference.omega]))
-        return pack_signals([spline_program(0), spline_program(1), p], spline.x, spline.c)
+        return pack_signals([spline_program(0), spline_program(1), program], spline.x, spline.c)
     else:
         raise TypeError(f"unknown reference {reference!r}")
-    return pack_signals([v, omega, p])
+    return pack_signals([v, omega, program])
 
 
 def evaluate_signals(bank: SignalBank, times: np.ndarray) -> np.ndarray:

@@ -3,7 +3,7 @@
 A :class:`Scenario` holds the fleet (robots, leaders, offsets, parameters, gains), the reference,
 the excitation ``p(t)`` with the weight ρ of eqs (11)-(12), the controller, and the solver and
 output settings. Every value is checked when the object is built, whether it comes from a TOML
-file (:mod:`leaderfollower.scenario_file`) or from Python; a bad value raises
+file (:mod:`leaderfollower.scenario.toml`) or from Python; a bad value raises
 :class:`~leaderfollower.errors.ScenarioError` naming the field and what was expected.
 """
 
@@ -16,10 +16,11 @@ from functools import cached_property
 
 import numpy as np
 
-from .errors import ScenarioError
-from .expressions import ExpressionError, Program, compile_expression
-from .graph import REFERENCE, FormationTree, GraphError, build_tree
-from .layout import CONTROLLER_CODES, REFERENCE_SIZE, STRIDE
+from leaderfollower.core.graph import REFERENCE, FormationTree, GraphError, build_tree
+from leaderfollower.core.layout import CONTROLLER_CODES, REFERENCE_SIZE, STRIDE
+from leaderfollower.errors import ScenarioError
+from leaderfollower.signals.expressions import ExpressionError, Program, compile_expression
+from leaderfollower.signals.reference import evaluate_signals, signal_bank
 
 CONTROLLERS = ("kinematic", "dynamic", "adaptive")
 MAX_SAMPLES = 10_000_000
@@ -390,10 +391,8 @@ class Scenario:
 
     def _check_signals_finite(self) -> None:
         """The reference velocities and p(t) must be finite over the whole run."""
-        from .reference import evaluate_signals, signal_bank  # noqa: PLC0415 (import cycle)
-
         grid = np.linspace(0.0, self.duration, 2001)
-        values = evaluate_signals(signal_bank(self.reference, self.excitation), grid)
+        values = evaluate_signals(signal_bank(self.reference, self.excitation.p), grid)
         for row, name in enumerate(("reference.v", "reference.omega", "excitation.p")):
             bad = ~np.isfinite(values[:, row, :]).all(axis=1)
             if bad.any():

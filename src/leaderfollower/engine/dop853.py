@@ -12,8 +12,8 @@ import numpy as np
 from numba import njit
 from scipy.integrate._ivp import dop853_coefficients as _tableau
 
-from ._blas import combine_rows, dot_self
-from .closedloop import SIGNAL_COLUMNS, FleetArrays, fleet_rhs
+from leaderfollower.core.closedloop import SIGNAL_COLUMNS, FleetArrays, fleet_rhs
+from leaderfollower.engine._blas import combine_rows, dot_self
 
 N_STAGES = _tableau.N_STAGES  # 12
 N_STAGES_EXTENDED = _tableau.N_STAGES_EXTENDED  # 16
@@ -45,7 +45,7 @@ def _rms(x: np.ndarray) -> float:
 
 
 # SciPy forms every linear combination of stages with ``np.dot``; this port makes the same BLAS
-# calls (leaderfollower._blas: np.dot's own dgemv/ddot, without its wrapper's views and checks),
+# calls (leaderfollower.engine._blas: np.dot's own dgemv/ddot, without its wrapper's views and checks),
 # so that the two agree to the last bit and take the same accept/reject decisions even where the
 # vector field is discontinuous (F of eq (12) switching on and off). The products are written into
 # preallocated arrays: the hot loop allocates nothing.

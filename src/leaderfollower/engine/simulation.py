@@ -1,7 +1,7 @@
 """``simulate(scenario) -> Result``: integrate the closed loop and sample it every ``output.dt``.
 
 Two engines take the same steps on the same compiled vector field: ``compiled`` (the default, a
-Numba port of DOP853, :mod:`leaderfollower.dop853`) and ``scipy`` (SciPy's own DOP853 driven step
+Numba port of DOP853, :mod:`leaderfollower.engine.dop853`) and ``scipy`` (SciPy's own DOP853 driven step
 by step, kept as the validation route). Both stop early, keeping what was computed, when the state
 stops being finite or grows past ``solver.divergence_bound``.
 """
@@ -14,23 +14,21 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import DOP853
 
-from . import dop853
-from .closedloop import (
+from leaderfollower.core.closedloop import (
     ETA,
     ETA_TILDE,
     TAU,
     E,
     FleetArrays,
-    fleet_arrays,
-    initial_state,
     signals_along,
-    state_layout,
     vector_field,
 )
-from .layout import REFERENCE_FIELDS, REFERENCE_SIZE, StateLayout
-from .reference import evaluate_signals, signal_bank
-from .results import Result
-from .scenario import Scenario, Solver
+from leaderfollower.core.layout import REFERENCE_FIELDS, REFERENCE_SIZE, StateLayout
+from leaderfollower.engine import dop853
+from leaderfollower.engine.fleet import fleet_arrays, initial_state, state_layout
+from leaderfollower.engine.results import Result
+from leaderfollower.scenario.types import Scenario, Solver
+from leaderfollower.signals.reference import evaluate_signals, signal_bank
 
 STATUS_NAMES = {dop853.FINISHED: "finished", dop853.DIVERGED: "diverged", dop853.FAILED: "failed",
                 dop853.TOO_MANY_STEPS: "failed"}
@@ -107,7 +105,7 @@ ENGINES = {"compiled": integrate_compiled, "scipy": integrate_scipy}
 
 
 def simulate(scenario: Scenario, engine: str | None = None) -> Result:
-    """Simulate a scenario and return its sampled trajectories (see :mod:`leaderfollower.results`).
+    """Simulate a scenario and return its sampled trajectories (see :mod:`leaderfollower.engine.results`).
 
     ``engine`` overrides ``scenario.solver.engine``. A run that diverges or whose step size
     underflows returns what was computed up to then, with ``status`` and ``message`` saying why.
@@ -148,7 +146,7 @@ def build_result(scenario: Scenario, fleet: FleetArrays, trajectory: Trajectory,
     layout = state_layout(scenario)
     times, states = trajectory.times, trajectory.states
     signals = signals_along(times, states, fleet)
-    velocities = evaluate_signals(signal_bank(scenario.reference, scenario.excitation), times)
+    velocities = evaluate_signals(signal_bank(scenario.reference, scenario.excitation.p), times)
     reference = np.column_stack([states[:, :REFERENCE_SIZE], velocities[:, 0, 0], velocities[:, 1, 0]])
     n = len(scenario.robots)
     theta_hat = (

@@ -1,0 +1,1 @@
+"""Many runs of a scenario: Monte-Carlo studies over initial conditions (``montecarlo``)."""

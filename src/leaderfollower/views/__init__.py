@@ -1,0 +1,1 @@
+"""What a person looks at: figures (``plots``) and the HTML report (``report``)."""
