@@ -60,29 +60,56 @@ def single_run() -> None:
         params=np.array([r.params.as_array() for r in robots]),
         gains=np.array([r.gains.as_array() for r in robots]),
         F_threshold=scenario.excitation.F_threshold,
-        reference=lambda t: (1 + 0.5 * np.sin(0.2 * t), 0.5 * np.sin(0.3 * t), 0.1 * np.cos(0.2 * t),
-                             0.15 * np.cos(0.3 * t)),
+        reference=lambda t: (
+            1 + 0.5 * np.sin(0.2 * t),
+            0.5 * np.sin(0.3 * t),
+            0.1 * np.cos(0.2 * t),
+            0.15 * np.cos(0.3 * t),
+        ),
         excitation=lambda t: (20 * np.sin(0.5 * t), 10 * np.cos(0.5 * t)),
     )
     start = time.perf_counter()
-    plain = solve_ivp(lambda t, y: plain_vector_field(t, y, oracle), (0.0, scenario.duration), initial_state(scenario),
-                      method="DOP853", t_eval=scenario.sample_times, rtol=1e-8, atol=1e-10)
+    plain = solve_ivp(
+        lambda t, y: plain_vector_field(t, y, oracle),
+        (0.0, scenario.duration),
+        initial_state(scenario),
+        method="DOP853",
+        t_eval=scenario.sample_times,
+        rtol=1e-8,
+        atol=1e-10,
+    )
     plain_wall = time.perf_counter() - start
-    final = np.concatenate([compiled.reference[-1, :3]] + [
-        np.r_[compiled.x[-1, i], compiled.y[-1, i], compiled.theta[-1, i], compiled.v[-1, i], compiled.omega[-1, i],
-              compiled.rho[-1, i], compiled.theta_hat[-1, i]] for i in range(len(robots))])
+    final = np.concatenate(
+        [compiled.reference[-1, :3]]
+        + [
+            np.r_[
+                compiled.x[-1, i],
+                compiled.y[-1, i],
+                compiled.theta[-1, i],
+                compiled.v[-1, i],
+                compiled.omega[-1, i],
+                compiled.rho[-1, i],
+                compiled.theta_hat[-1, i],
+            ]
+            for i in range(len(robots))
+        ]
+    )
     difference = np.abs(final - plain.y[:, -1]).max()
     print("1. single run, paper-pe-adaptive, rtol 1e-8, 100 s")
-    print(f"   compiled engine  {compiled_wall * 1e3:9.1f} ms  (best of {REPEATS}; "
-          f"{compiled.solver['accepted']} steps, {compiled.solver['nfev']} evaluations)")
+    print(
+        f"   compiled engine  {compiled_wall * 1e3:9.1f} ms  (best of {REPEATS}; "
+        f"{compiled.solver['accepted']} steps, {compiled.solver['nfev']} evaluations)"
+    )
     print(f"   plain (tests)    {plain_wall * 1e3:9.1f} ms  ({plain.nfev} evaluations)")
     print(f"   speed-up         {plain_wall / compiled_wall:9.0f}x   (target >= 300x)")
     print(f"   max |final state difference| {difference:.1e}   (target <= 1e-8)")
 
 
 def throughput(runs: int) -> None:
-    print(f"2. Monte-Carlo throughput, {runs} runs, rtol 1e-6, paper poses +- 3 m / +- 3.14 rad, "
-          f"best of {THROUGHPUT_REPEATS}")
+    print(
+        f"2. Monte-Carlo throughput, {runs} runs, rtol 1e-6, paper poses +- 3 m / +- 3.14 rad, "
+        f"best of {THROUGHPUT_REPEATS}"
+    )
     cores = os.cpu_count() or 1
     for controller in ("kinematic", "dynamic", "adaptive"):
         scenario = paper(f"paper-pe-{'adaptive' if controller == 'adaptive' else 'dynamic'}", 1e-6, 1e-8)
@@ -96,22 +123,32 @@ def throughput(runs: int) -> None:
                 rate = runs * len(scenario.robots) * scenario.duration / (time.perf_counter() - start)
                 rates[workers] = max(rates[workers], rate)
         converged = study.summary()["fraction_converged"]
-        print(f"   {controller:9s}  {rates[cores]:10.3g} robot-s/s on {cores} cores, {rates[1]:10.3g} on 1 "
-              f"({rates[cores] / rates[1]:.2f}x)   converged {100 * converged:.0f}%   (target >= 1e5)")
+        print(
+            f"   {controller:9s}  {rates[cores]:10.3g} robot-s/s on {cores} cores, {rates[1]:10.3g} on 1 "
+            f"({rates[cores] / rates[1]:.2f}x)   converged {100 * converged:.0f}%   (target >= 1e5)"
+        )
 
 
 def tree(n: int, controller: str = "adaptive") -> lf.Scenario:
     """A binary tree of n robots behind the reference, spread over the plane."""
     rng = np.random.default_rng(n)
     robots = tuple(
-        Robot(name=f"r{i}", leader="reference" if i == 0 else f"r{(i - 1) // 2}",
-              initial=InitialState(*rng.uniform(-5, 5, 2), rng.uniform(-1, 1), 0.0, 0.0),
-              offset=(-1.0, 0.5 if i % 2 else -0.5))
+        Robot(
+            name=f"r{i}",
+            leader="reference" if i == 0 else f"r{(i - 1) // 2}",
+            initial=InitialState(*rng.uniform(-5, 5, 2), rng.uniform(-1, 1), 0.0, 0.0),
+            offset=(-1.0, 0.5 if i % 2 else -0.5),
+        )
         for i in range(n)
     )
-    return lf.Scenario(name=f"tree-{n}", duration=1.0, controller=controller,
-                       reference=lf.ExpressionReference(v="1 + 0.5*sin(0.2*t)", omega="0.5*sin(0.3*t)"),
-                       robots=robots, solver=Solver())
+    return lf.Scenario(
+        name=f"tree-{n}",
+        duration=1.0,
+        controller=controller,
+        reference=lf.ExpressionReference(v="1 + 0.5*sin(0.2*t)", omega="0.5*sin(0.3*t)"),
+        robots=robots,
+        solver=Solver(),
+    )
 
 
 @njit(cache=True)

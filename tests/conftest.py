@@ -75,8 +75,9 @@ def random_tree_scenario(
             B=((1.0, 0.3), (-0.2, 0.8)),
             rho0=rng.uniform(0.2, 1.5),
         ))  # fmt: skip
-    return Scenario(name=f"random-{controller}", duration=duration, controller=controller,
-                    reference=reference, robots=tuple(fleet))
+    return Scenario(
+        name=f"random-{controller}", duration=duration, controller=controller, reference=reference, robots=tuple(fleet)
+    )
 
 
 @pytest.fixture(scope="session")
@@ -90,4 +91,3 @@ def paper():
         return scenario
 
     return load
-

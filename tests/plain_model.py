@@ -65,9 +65,7 @@ def sinc_prime(s: float) -> float:
     if abs(s) < SINC_SERIES_THRESHOLD:
         # d/ds of the sinc series: sum_{k>=1} (-1)^k 2k s^(2k-1) / (2k+1)!
         s2 = s * s
-        return s * (
-            -1.0 / 3.0 + s2 / 30.0 - s2**2 / 840.0 + s2**3 / 45360.0 - s2**4 / 3991680.0
-        )
+        return s * (-1.0 / 3.0 + s2 / 30.0 - s2**2 / 840.0 + s2**3 / 45360.0 - s2**4 / 3991680.0)
     return (s * np.cos(s) - np.sin(s)) / (s * s)
 
 
@@ -104,9 +102,7 @@ def coriolis_matrix(c: float, omega: float) -> np.ndarray:
 # ---------------------------------------------------------------------------
 
 
-def formation_errors(
-    leader_pose: np.ndarray, pose: np.ndarray, offset: np.ndarray
-) -> np.ndarray:
+def formation_errors(leader_pose: np.ndarray, pose: np.ndarray, offset: np.ndarray) -> np.ndarray:
     """e = [e_theta, e_x, e_y] of (5), from the global-frame offsets p_theta, p_x, p_y."""
     x_l, y_l, theta_l = leader_pose
     x, y, theta = pose
@@ -151,10 +147,7 @@ def virtual_controls(
     n = np.hypot(e_x, e_y)  # |e_xy|
     v_star = v_l * np.cos(e_theta) + kx * e_x  # (10a)
     omega_star = (  # (10b)
-        omega_l
-        + ktheta * e_theta
-        + ky * e_y * v_l * sinc(e_theta)
-        + rho * ky * p * n
+        omega_l + ktheta * e_theta + ky * e_y * v_l * sinc(e_theta) + rho * ky * p * n
     )
     return np.array([v_star, omega_star])
 
@@ -214,9 +207,7 @@ def known_parameter_control(
     return M @ eta_star_dot + C @ eta_star - kd * eta_tilde
 
 
-def regressor_Phi(
-    eta_star: np.ndarray, eta_star_dot: np.ndarray, omega: float
-) -> np.ndarray:
+def regressor_Phi(eta_star: np.ndarray, eta_star_dot: np.ndarray, omega: float) -> np.ndarray:
     """Phi of (25), such that Phi @ [m1, m2, c] = M eta*' + C(omega) eta*."""
     v_star, omega_star = eta_star
     v_star_dot, omega_star_dot = eta_star_dot

@@ -592,8 +592,9 @@ def test_absurd_sample_count_is_bad_input(tmp_path):
 def test_a_reference_with_a_singularity_stops_after_max_steps_instead_of_hanging(tmp_path):
     """1/(t - 5.00001) makes the adaptive loop crawl with steps of ~1e-11 s near t = 5 without
     ever growing past the divergence bound: [solver] max_steps turns that into exit code 3."""
-    text = with_solver(edit(scenario_text("paper-pe-adaptive", 10.0), PE_V, 'v = "1/(t - 5.00001)"'),
-                       "max_steps = 20000")
+    text = with_solver(
+        edit(scenario_text("paper-pe-adaptive", 10.0), PE_V, 'v = "1/(t - 5.00001)"'), "max_steps = 20000"
+    )
     scenario = write(tmp_path, text)
     out = tmp_path / "out"
     proc = run_cli("run", scenario, "--out", out, cwd=tmp_path)

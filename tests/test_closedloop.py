@@ -62,10 +62,17 @@ def test_vector_field_agrees_with_plain_oracle_at_random_states(controller, refe
         # room for rounding (and the sinc series switch) and catches any wrong term.
         np.testing.assert_allclose(dy, expected, rtol=1e-9, atol=1e-9)
         plain = plain_signals(t, y, oracle)
-        for column, key, width in ((E, "e", 3), (E_DOT, "e_dot", 3), (ETA_STAR, "eta_star", 2),
-                                   (ETA_STAR_DOT, "eta_star_dot", 2), (ETA_TILDE, "eta_tilde", 2), (U, "u", 2)):
-            np.testing.assert_allclose(signals[:, column : column + width], plain[key], rtol=1e-9, atol=1e-9,
-                                       err_msg=key)
+        for column, key, width in (
+            (E, "e", 3),
+            (E_DOT, "e_dot", 3),
+            (ETA_STAR, "eta_star", 2),
+            (ETA_STAR_DOT, "eta_star_dot", 2),
+            (ETA_TILDE, "eta_tilde", 2),
+            (U, "u", 2),
+        ):
+            np.testing.assert_allclose(
+                signals[:, column : column + width], plain[key], rtol=1e-9, atol=1e-9, err_msg=key
+            )
 
 
 def test_oracle_agreement_is_sensitive_to_a_wrong_parameter():

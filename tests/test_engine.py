@@ -22,8 +22,16 @@ def scipy_reference(scenario):
     fleet = fleet_arrays(scenario)
     y0 = initial_state(scenario)
     times = scenario.sample_times
-    sol = solve_ivp(vector_field(fleet, y0.size), (0.0, scenario.duration), y0, method="DOP853",
-                    t_eval=times, rtol=scenario.solver.rtol, atol=scenario.solver.atol, dense_output=True)
+    sol = solve_ivp(
+        vector_field(fleet, y0.size),
+        (0.0, scenario.duration),
+        y0,
+        method="DOP853",
+        t_eval=times,
+        rtol=scenario.solver.rtol,
+        atol=scenario.solver.atol,
+        dense_output=True,
+    )
     assert sol.success, sol.message
     return sol
 
@@ -65,8 +73,9 @@ def test_tighter_tolerance_converges_to_the_same_trajectory(paper):
     (accelerations of hundreds of rad/s² down the chain) and to 2e-6 after it."""
     scenario = paper("paper-pe-adaptive")
     loose = compiled_run(scenario)
-    tight = compiled_run(dataclasses.replace(scenario, solver=dataclasses.replace(scenario.solver, rtol=1e-11,
-                                                                                     atol=1e-13)))
+    tight = compiled_run(
+        dataclasses.replace(scenario, solver=dataclasses.replace(scenario.solver, rtol=1e-11, atol=1e-13))
+    )
     assert tight.accepted > loose.accepted
     np.testing.assert_allclose(loose.states, tight.states, rtol=0, atol=1e-4)
     later = loose.times >= 1.0
@@ -79,14 +88,22 @@ def test_a_thousand_robot_tree_runs_without_special_handling():
 
     rng = np.random.default_rng(0)
     robots = tuple(
-        Robot(name=f"r{i}", leader="reference" if i == 0 else f"r{(i - 1) // 2}",
-              initial=InitialState(*rng.uniform(-0.5, 0.5, 2), rng.uniform(-0.2, 0.2)),
-              offset=(-0.3, 0.0))
+        Robot(
+            name=f"r{i}",
+            leader="reference" if i == 0 else f"r{(i - 1) // 2}",
+            initial=InitialState(*rng.uniform(-0.5, 0.5, 2), rng.uniform(-0.2, 0.2)),
+            offset=(-0.3, 0.0),
+        )
         for i in range(1000)
     )
-    scenario = Scenario(name="tree-1000", duration=0.5, controller="dynamic", output=Output(dt=0.1),
-                        reference=ExpressionReference(v="1 + 0.5*sin(0.2*t)", omega="0.5*sin(0.3*t)"),
-                        robots=robots)
+    scenario = Scenario(
+        name="tree-1000",
+        duration=0.5,
+        controller="dynamic",
+        output=Output(dt=0.1),
+        reference=ExpressionReference(v="1 + 0.5*sin(0.2*t)", omega="0.5*sin(0.3*t)"),
+        robots=robots,
+    )
     result = simulate(scenario)
     assert result.ok and result.e.shape == (6, 1000, 3)
     assert np.all(np.isfinite(result.e))

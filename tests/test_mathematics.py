@@ -25,8 +25,9 @@ from leaderfollower.scenario.types import ExpressionReference, Output, Solver
 
 def finely_sampled(scenario, duration, dt, rtol=1e-11, atol=1e-13):
     """States and the per-robot signal table, sampled every dt from the dense output."""
-    scenario = dataclasses.replace(scenario, duration=duration, output=Output(dt=dt),
-                                   solver=Solver(rtol=rtol, atol=atol))
+    scenario = dataclasses.replace(
+        scenario, duration=duration, output=Output(dt=dt), solver=Solver(rtol=rtol, atol=atol)
+    )
     fleet = fleet_arrays(scenario)
     run = integrate_compiled(fleet, initial_state(scenario), scenario.sample_times, scenario.solver)
     assert run.status == 0
@@ -128,8 +129,11 @@ def test_formation_is_invariant_under_a_rigid_motion_of_the_plane(controller, pa
         dataclasses.replace(
             robot,
             offset=tuple(rotation @ np.array(robot.offset)),
-            initial=dataclasses.replace(robot.initial, theta=robot.initial.theta + angle,
-                                        **dict(zip("xy", move(robot.initial.x, robot.initial.y), strict=True))),
+            initial=dataclasses.replace(
+                robot.initial,
+                theta=robot.initial.theta + angle,
+                **dict(zip("xy", move(robot.initial.x, robot.initial.y), strict=True)),
+            ),
         )
         for robot in base.robots
     )

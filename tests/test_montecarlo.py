@@ -32,8 +32,12 @@ from leaderfollower.views.plots import montecarlo_figures
 def short(paper):
     """The paper's PE scenario with known parameters, cut to 12 s so a study takes a second."""
     base = paper("paper-pe-dynamic", rtol=1e-6, atol=1e-8)
-    return dataclasses.replace(base, duration=12.0, output=Output(dt=0.05),
-                               montecarlo=MonteCarlo(runs=6, seed=7, position_spread=2.0, heading_spread=1.0))
+    return dataclasses.replace(
+        base,
+        duration=12.0,
+        output=Output(dt=0.05),
+        montecarlo=MonteCarlo(runs=6, seed=7, position_spread=2.0, heading_spread=1.0),
+    )
 
 
 def read_csv(path):
@@ -87,8 +91,7 @@ def test_summary_agrees_with_a_recount_of_the_table(short, tmp_path):
     rows = read_csv(tmp_path / "runs.csv")
     summary = json.loads((tmp_path / "summary.json").read_text())
     names = [r.name for r in short.robots]
-    converged = [r["status"] == "ok" and all(float(r[f"{n}_final_e"]) < SETTLE_TOLERANCE for n in names)
-                 for r in rows]
+    converged = [r["status"] == "ok" and all(float(r[f"{n}_final_e"]) < SETTLE_TOLERANCE for n in names) for r in rows]
     assert summary["runs"] == len(rows) == 8
     assert summary["fraction_converged"] == pytest.approx(np.mean(converged))
     settle = [max(float(r[f"{n}_settle_time"]) if r[f"{n}_settle_time"] else np.inf for n in names) for r in rows]
@@ -103,9 +106,12 @@ def test_summary_agrees_with_a_recount_of_the_table(short, tmp_path):
 def test_a_diverging_run_is_recorded_and_the_batch_completes(short):
     # A bound of 20 on the state: positions stay within it for 5 s, but in some runs the robots'
     # catch-up transients spin faster than 20 rad/s.
-    tight = dataclasses.replace(short, duration=5.0,
-                                solver=dataclasses.replace(short.solver, divergence_bound=20.0),
-                                montecarlo=dataclasses.replace(short.montecarlo, runs=10, position_spread=4.0))
+    tight = dataclasses.replace(
+        short,
+        duration=5.0,
+        solver=dataclasses.replace(short.solver, divergence_bound=20.0),
+        montecarlo=dataclasses.replace(short.montecarlo, runs=10, position_spread=4.0),
+    )
     study = montecarlo(tight, workers=2)
     statuses = [row["status"] for row in study.rows]
     assert len(study.rows) == 10
@@ -139,8 +145,12 @@ def test_ctrl_c_on_the_command_line_writes_the_rows_finished_so_far(tmp_path):
     scenario.write_text(text + "\n[montecarlo]\nruns = 100000\nseed = 1\n")
     out = tmp_path / "out"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    process = subprocess.Popen([sys.executable, "-m", "leaderfollower.cli", "montecarlo", str(scenario),
-                                "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    process = subprocess.Popen(
+        [sys.executable, "-m", "leaderfollower.cli", "montecarlo", str(scenario), "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=env,
+    )
     deadline = time.monotonic() + 120
     progress = b""
     while time.monotonic() < deadline and b"3/100000" not in progress:  # the progress bar on stderr

@@ -92,10 +92,7 @@ def block_slice(fleet, i):
 def test_sinc_series_matches_closed_form_across_threshold():
     def reference_dphi(s):
         # 16-term Taylor series of phi'(s): exact to double precision for |s| < 0.1
-        return sum(
-            (-1) ** k * 2 * k * s ** (2 * k - 1) / math.factorial(2 * k + 1)
-            for k in range(1, 17)
-        )
+        return sum((-1) ** k * 2 * k * s ** (2 * k - 1) / math.factorial(2 * k + 1) for k in range(1, 17))
 
     assert sinc(0.0) == 1.0
     assert sinc_prime(0.0) == 0.0
@@ -177,9 +174,7 @@ def test_F_threshold():
 
 
 def _integrate(fleet, t0, y0, t1):
-    sol = solve_ivp(
-        plain_vector_field, (t0, t1), y0, args=(fleet,), method="DOP853", rtol=1e-10, atol=1e-12
-    )
+    sol = solve_ivp(plain_vector_field, (t0, t1), y0, args=(fleet,), method="DOP853", rtol=1e-10, atol=1e-12)
     assert sol.success
     return sol.y[:, -1]
 
@@ -215,9 +210,7 @@ def test_derivatives_against_finite_differences(controller, topology):
         y = dense.sol(t)
         sig = plain_signals(t, y, fleet)
         # F must not switch inside [t - h, t + h]: the leaders' speeds stay away from 0.1
-        eta_leaders = [np.hypot(*pe_reference(t)[:2])] + [
-            np.hypot(*sig["eta"][p]) for p in parents if p != -1
-        ]
+        eta_leaders = [np.hypot(*pe_reference(t)[:2])] + [np.hypot(*sig["eta"][p]) for p in parents if p != -1]
         assert min(abs(s - fleet.F_threshold) for s in eta_leaders) > 0.02
         assert np.all(np.hypot(sig["e"][:, 1], sig["e"][:, 2]) > 1e-3)  # n stays away from 0
 
@@ -226,9 +219,7 @@ def test_derivatives_against_finite_differences(controller, topology):
         for name, dname in [("e", "e_dot"), ("eta_star", "eta_star_dot")]:
             fd = (sig_plus[name] - sig_minus[name]) / (2 * h)
             scale = max(1.0, np.max(np.abs(sig[dname])))
-            np.testing.assert_allclose(
-                sig[dname], fd, rtol=0, atol=2e-5 * scale, err_msg=f"{name} at t={t}"
-            )
+            np.testing.assert_allclose(sig[dname], fd, rtol=0, atol=2e-5 * scale, err_msg=f"{name} at t={t}")
         # the weight: rho' against a finite difference of rho
         rho_index = 3 if controller == "kinematic" else 5
         for i in range(len(parents)):
@@ -248,9 +239,7 @@ TREE_PARENTS = [2, -1, 1, 1, 0]  # not listed in topological order
 
 def _random_tree_fleet(rng, controller):
     n = len(TREE_PARENTS)
-    params = np.column_stack(
-        [rng.uniform(0.5, 1.5, n), rng.uniform(-0.3, 0.3, n), rng.uniform(0.05, 0.5, n)]
-    )
+    params = np.column_stack([rng.uniform(0.5, 1.5, n), rng.uniform(-0.3, 0.3, n), rng.uniform(0.05, 0.5, n)])
     gains = rng.uniform(0.5, 3.0, size=(n, 5))
     gains[:, 3] = rng.uniform(5.0, 20.0, n)
     return make_fleet(
@@ -344,18 +333,14 @@ def test_chain_order_does_not_matter(controller):
         controller,
         parents,
         offsets=rng.normal(size=(n, 2)),
-        params=np.column_stack(
-            [rng.uniform(0.5, 1.5, n), rng.uniform(-0.3, 0.3, n), rng.uniform(0.05, 0.5, n)]
-        ),
+        params=np.column_stack([rng.uniform(0.5, 1.5, n), rng.uniform(-0.3, 0.3, n), rng.uniform(0.05, 0.5, n)]),
         gains=rng.uniform(0.5, 3.0, size=(n, 5)),
         F_threshold=0.1,
     )
     # New listing: position k holds original robot perm[k] (leaders come later in the list).
     perm = [2, 0, 1]
     new_index = {old: k for k, old in enumerate(perm)}
-    permuted_parents = [
-        -1 if parents[old] == -1 else new_index[parents[old]] for old in perm
-    ]
+    permuted_parents = [-1 if parents[old] == -1 else new_index[parents[old]] for old in perm]
     assert permuted_parents == [2, -1, 1]
     permuted = PlainFleet(
         controller=controller,

@@ -35,8 +35,21 @@ def test_npz_round_trip_keeps_every_array_and_the_metadata(paper, tmp_path):
     result = simulate(paper("paper-pe-adaptive"))
     path = result.save(tmp_path / "results.npz")
     again = Result.load(path)
-    for name in ("t", "x", "y", "theta", "v", "omega", "rho", "e", "eta_tilde", "tau", "theta_hat", "reference",
-                 "params"):
+    for name in (
+        "t",
+        "x",
+        "y",
+        "theta",
+        "v",
+        "omega",
+        "rho",
+        "e",
+        "eta_tilde",
+        "tau",
+        "theta_hat",
+        "reference",
+        "params",
+    ):
         np.testing.assert_array_equal(getattr(again, name), getattr(result, name), err_msg=name)
     assert again.names.tolist() == ["R1", "R2", "R3", "R4"]
     assert again.leaders.tolist() == ["reference", "R1", "R2", "R3"]

@@ -233,10 +233,17 @@ def test_scenario_built_in_python_equals_the_loaded_one(tmp_path: Path) -> None:
         controller="dynamic",
         reference=ExpressionReference("1 + 0.5*sin(0.2*t)", "0.5*sin(0.3*t)", (1.0, 2.0, 0.5)),
         robots=(
-            Robot("R1", "reference", InitialState(-1.0, -2.0, 0.0), gains=Gains(kd=10.0), B=B,
-                  rho0=0.5),
-            Robot("R2", "R1", InitialState(-2.5, 1.0, 0.5, v=0.1), offset=(-1.0, 0.0),
-                  gains=Gains(kd=10.0), B=B, estimate0=(0.5, 0.0, 0.1), rho0=1.0),
+            Robot("R1", "reference", InitialState(-1.0, -2.0, 0.0), gains=Gains(kd=10.0), B=B, rho0=0.5),
+            Robot(
+                "R2",
+                "R1",
+                InitialState(-2.5, 1.0, 0.5, v=0.1),
+                offset=(-1.0, 0.0),
+                gains=Gains(kd=10.0),
+                B=B,
+                estimate0=(0.5, 0.0, 0.1),
+                rho0=1.0,
+            ),
         ),  # fmt: skip
         excitation=Excitation(p="10*sin(t)", rho0=0.5, F_threshold=0.2),
         output=Output(dt=0.1),
@@ -370,41 +377,54 @@ CORPUS: list[tuple[str, str, str, dict[str, str]]] = [
     ("missing-reference", re.sub(r"\[reference\]\n(.+\n)+", "", BASE), "reference", {}),
     ("missing-reference-kind", edit('kind = "expression"\n', ""), "reference.kind", {}),
     ("missing-reference-v", edit('v = "1 + 0.5*sin(0.2*t)"\n', ""), "reference.v", {}),
-    ("missing-vanishing-a", edit('kind = "expression"\nv = "1 + 0.5*sin(0.2*t)"\n'
-                                 'omega = "0.5*sin(0.3*t)"\n',
-                                 'kind = "vanishing"\nb = 1.0\nv0 = 1.0\nomega0 = 1.0\n'),
-     "reference.a", {}),  # fmt: skip
+    (
+        "missing-vanishing-a",
+        edit(
+            'kind = "expression"\nv = "1 + 0.5*sin(0.2*t)"\nomega = "0.5*sin(0.3*t)"\n',
+            'kind = "vanishing"\nb = 1.0\nv0 = 1.0\nomega0 = 1.0\n',
+        ),
+        "reference.a",
+        {},
+    ),  # fmt: skip
     ("missing-robots", HEAD + MONTECARLO, "robots", {}),
     ("no-robots", edit("duration = 100.0\n", "duration = 100.0\nrobots = []\n", HEAD), "robots", {}),
     ("missing-robot-leader", edit('leader = "reference"\n', ""), "robots[0].leader", {}),
-    ("missing-initial-x", edit(R1_INITIAL, "initial = { y = -2.0, theta = 0.0 }"),
-     "robots[0].initial.x", {}),
-    ("unknown-top-level", edit('controller = "adaptive"\n', 'controller = "adaptive"\ncolour = 1\n'),
-     "", {}),
-    ("unknown-in-reference", edit('start = [0.0, 0.0, 0.0]\n', 'start = [0.0, 0.0, 0.0]\nspeed = 1\n'),
-     "reference", {}),
+    ("missing-initial-x", edit(R1_INITIAL, "initial = { y = -2.0, theta = 0.0 }"), "robots[0].initial.x", {}),
+    ("unknown-top-level", edit('controller = "adaptive"\n', 'controller = "adaptive"\ncolour = 1\n'), "", {}),
+    (
+        "unknown-in-reference",
+        edit("start = [0.0, 0.0, 0.0]\n", "start = [0.0, 0.0, 0.0]\nspeed = 1\n"),
+        "reference",
+        {},
+    ),
     ("unknown-in-robot", edit(R1_GAINS, "gainz = { kx = 2.0 }"), "robots[0]", {}),
     ("unknown-in-gains", edit(R1_GAINS, "gains = { kz = 2.0 }"), "robots[0].gains", {}),
     ("unknown-in-defaults", edit("estimate0 = [0.0, 0.0, 0.0]\n", "kd = 1.0\n"), "defaults", {}),
     ("unknown-in-default-gains", edit(DEFAULT_GAINS, "gains = { k = 1.0 }"), "defaults.gains", {}),
     ("unknown-in-solver", edit('engine = "compiled"', 'method = "rk45"'), "solver", {}),
-    ("unknown-in-initial", edit(R1_INITIAL, "initial = { x = 1, y = 2, theta = 0, z = 0 }"),
-     "robots[0].initial", {}),
+    ("unknown-in-initial", edit(R1_INITIAL, "initial = { x = 1, y = 2, theta = 0, z = 0 }"), "robots[0].initial", {}),
     ("duration-string", edit("duration = 100.0", 'duration = "100"'), "duration", {}),
     ("duration-bool", edit("duration = 100.0", "duration = true"), "duration", {}),
     ("robots-as-table", HEAD + '[robots]\nname = "R1"\n', "robots", {}),
-    ("robots-of-strings", edit("duration = 100.0\n", 'duration = 100.0\nrobots = ["R1"]\n', HEAD),
-     "robots[0]", {}),
-    ("reference-as-string", re.sub(r"\[reference\]\n(.+\n)+", "", BASE).replace(
-        'controller = "adaptive"\n', 'controller = "adaptive"\nreference = "pe"\n'),
-     "reference", {}),  # fmt: skip
-    ("output-as-number", edit("[output]\ndt = 0.05\n", "").replace(
-        'controller = "adaptive"\n', 'controller = "adaptive"\noutput = 0.05\n'),
-     "output", {}),  # fmt: skip
-    ("offset-3-numbers", edit("offset = [-1.0, 0.0]", "offset = [-1.0, 0.0, 0.0]"),
-     "robots[1].offset", {}),
-    ("offset-of-strings", edit("offset = [-1.0, 0.0]", 'offset = ["-1", 0.0]'),
-     "robots[1].offset[0]", {}),
+    ("robots-of-strings", edit("duration = 100.0\n", 'duration = 100.0\nrobots = ["R1"]\n', HEAD), "robots[0]", {}),
+    (
+        "reference-as-string",
+        re.sub(r"\[reference\]\n(.+\n)+", "", BASE).replace(
+            'controller = "adaptive"\n', 'controller = "adaptive"\nreference = "pe"\n'
+        ),
+        "reference",
+        {},
+    ),  # fmt: skip
+    (
+        "output-as-number",
+        edit("[output]\ndt = 0.05\n", "").replace(
+            'controller = "adaptive"\n', 'controller = "adaptive"\noutput = 0.05\n'
+        ),
+        "output",
+        {},
+    ),  # fmt: skip
+    ("offset-3-numbers", edit("offset = [-1.0, 0.0]", "offset = [-1.0, 0.0, 0.0]"), "robots[1].offset", {}),
+    ("offset-of-strings", edit("offset = [-1.0, 0.0]", 'offset = ["-1", 0.0]'), "robots[1].offset[0]", {}),
     ("B-3x2", edit(R1_B, "B = [[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]]"), "robots[0].B", {}),
     ("B-row-too-short", edit(R1_B, "B = [[1.0], [0.0, 1.0]]"), "robots[0].B[0]", {}),
     ("initial-as-list", edit(R1_INITIAL, "initial = [-1.0, -2.0, 0.0]"), "robots[0].initial", {}),
@@ -414,22 +434,18 @@ CORPUS: list[tuple[str, str, str, dict[str, str]]] = [
     ("robot-name-number", edit('name = "R1"', "name = 1"), "robots[0].name", {}),
     ("controller-number", edit('controller = "adaptive"', "controller = 2"), "controller", {}),
     ("expression-number", edit('omega = "0.5*sin(0.3*t)"', "omega = 0.5"), "reference.omega", {}),
-    ("start-2-numbers", edit("start = [0.0, 0.0, 0.0]", "start = [0.0, 0.0]"),
-     "reference.start", {}),
+    ("start-2-numbers", edit("start = [0.0, 0.0, 0.0]", "start = [0.0, 0.0]"), "reference.start", {}),
     ("estimate0-2-numbers", edit(R1_GAINS, "estimate0 = [0.0, 0.0]"), "robots[0].estimate0", {}),
     ("duration-nan", edit("duration = 100.0", "duration = nan"), "duration", {}),
     ("duration-inf", edit("duration = 100.0", "duration = inf"), "duration", {}),
     ("gain-inf", edit(R1_GAINS, "gains = { kx = inf }"), "robots[0].gains.kx", {}),
     ("default-gain-nan", edit(DEFAULT_GAINS, "gains = { kd = nan }"), "defaults.gains.kd", {}),
-    ("initial-nan", edit(R1_INITIAL, "initial = { x = nan, y = -2.0, theta = 0.0 }"),
-     "robots[0].initial.x", {}),
-    ("initial-theta-inf", edit(R1_INITIAL, "initial = { x = 0, y = 0, theta = -inf }"),
-     "robots[0].initial.theta", {}),
+    ("initial-nan", edit(R1_INITIAL, "initial = { x = nan, y = -2.0, theta = 0.0 }"), "robots[0].initial.x", {}),
+    ("initial-theta-inf", edit(R1_INITIAL, "initial = { x = 0, y = 0, theta = -inf }"), "robots[0].initial.theta", {}),
     ("huge-integer", edit("duration = 100.0", "duration = 1" + "0" * 400), "duration", {}),
     ("gain-negative", edit(R1_GAINS, "gains = { kx = -1.0 }"), "robots[0].gains.kx", {}),
     ("gain-zero", edit(R1_GAINS, "gains = { kd = 0 }"), "robots[0].gains.kd", {}),
-    ("default-gain-negative", edit(DEFAULT_GAINS, "gains = { gamma = -10.0 }"),
-     "defaults.gains.gamma", {}),
+    ("default-gain-negative", edit(DEFAULT_GAINS, "gains = { gamma = -10.0 }"), "defaults.gains.gamma", {}),
     ("rho0-negative", edit(R1_GAINS, "rho0 = -1.0"), "robots[0].rho0", {}),
     ("dt-zero", edit("dt = 0.05", "dt = 0.0"), "output.dt", {}),
     ("dt-negative", edit("dt = 0.05", "dt = -0.05"), "output.dt", {}),
@@ -438,8 +454,7 @@ CORPUS: list[tuple[str, str, str, dict[str, str]]] = [
     ("rtol-negative", edit("rtol = 1e-8", "rtol = -1e-8"), "solver.rtol", {}),
     ("unknown-engine", edit('engine = "compiled"', 'engine = "rk4"'), "solver.engine", {}),
     ("B-singular", edit(R1_B, "B = [[1.0, 2.0], [2.0, 4.0]]"), "robots[0].B", {}),
-    ("default-B-singular", edit("B = [[1.0, 0.0], [0.0, 1.0]]", "B = [[0.0, 0.0], [0.0, 0.0]]"),
-     "defaults.B", {}),
+    ("default-B-singular", edit("B = [[1.0, 0.0], [0.0, 1.0]]", "B = [[0.0, 0.0], [0.0, 0.0]]"), "defaults.B", {}),
     ("M-indefinite", edit(R1_GAINS, "params = { m1 = 0.2 }"), "robots[0].params", {}),
     ("default-M-indefinite", edit("m1 = 0.6227", "m1 = 0.1"), "defaults.params", {}),
     ("leader-cycle", edit('leader = "R1"', 'leader = "R3"'), "robots[1].leader", {}),
@@ -448,12 +463,9 @@ CORPUS: list[tuple[str, str, str, dict[str, str]]] = [
     ("duplicate-name", edit('name = "R3"', 'name = "R2"\n'), "robots[2].name", {}),
     ("reserved-name", edit('name = "R3"', 'name = "reference"'), "robots[2].name", {}),
     ("unknown-controller", edit('controller = "adaptive"', 'controller = "pid"'), "controller", {}),
-    ("unknown-reference-kind", edit('kind = "expression"', 'kind = "spline"'),
-     "reference.kind", {}),
-    ("unsafe-import", edit('v = "1 + 0.5*sin(0.2*t)"', "v = \"__import__('os').system('true')\""),
-     "reference.v", {}),
-    ("unsafe-attribute", edit('omega = "0.5*sin(0.3*t)"', 'omega = "t.__class__"'),
-     "reference.omega", {}),
+    ("unknown-reference-kind", edit('kind = "expression"', 'kind = "spline"'), "reference.kind", {}),
+    ("unsafe-import", edit('v = "1 + 0.5*sin(0.2*t)"', "v = \"__import__('os').system('true')\""), "reference.v", {}),
+    ("unsafe-attribute", edit('omega = "0.5*sin(0.3*t)"', 'omega = "t.__class__"'), "reference.omega", {}),
     ("unsafe-lambda", edit('p = "20*sin(0.5*t)"', 'p = "lambda: 1"'), "excitation.p", {}),
     ("unsafe-power", edit('v = "1 + 0.5*sin(0.2*t)"', 'v = "2**100000"'), "reference.v", {}),
     ("unsafe-eval", edit('v = "1 + 0.5*sin(0.2*t)"', "v = \"eval('t')\""), "reference.v", {}),
@@ -468,8 +480,7 @@ CORPUS: list[tuple[str, str, str, dict[str, str]]] = [
     ("montecarlo-runs-negative", edit("runs = 10", "runs = -1"), "montecarlo.runs", {}),
     ("montecarlo-runs-fraction", edit("runs = 10", "runs = 1.5"), "montecarlo.runs", {}),
     ("montecarlo-seed-bool", edit("seed = 1", "seed = false"), "montecarlo.seed", {}),
-    ("montecarlo-spread-inf", edit("position_spread = 3.0", "position_spread = inf"),
-     "montecarlo.position_spread", {}),
+    ("montecarlo-spread-inf", edit("position_spread = 3.0", "position_spread = inf"), "montecarlo.position_spread", {}),
 ]
 
 
@@ -494,9 +505,7 @@ def test_the_corpus_is_large_and_its_base_is_valid(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(("text", "field", "extra"), [case[1:] for case in CORPUS],
                          ids=[case[0] for case in CORPUS])  # fmt: skip
-def test_a_broken_scenario_is_one_readable_error(
-    tmp_path: Path, text: str, field: str, extra: dict[str, str]
-) -> None:
+def test_a_broken_scenario_is_one_readable_error(tmp_path: Path, text: str, field: str, extra: dict[str, str]) -> None:
     for name, content in extra.items():
         (tmp_path / name).write_text(content)
     path = write(tmp_path, text, "broken.toml")

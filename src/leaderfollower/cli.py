@@ -136,23 +136,32 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     engine = {"choices": ENGINES, "default": None, "help": "override [solver] engine"}
 
-    run = commands.add_parser("run", help="simulate one scenario file", description="Simulate one scenario "
-                              "file; write results.npz, summary.json and figures into --out.")
+    run = commands.add_parser(
+        "run",
+        help="simulate one scenario file",
+        description="Simulate one scenario file; write results.npz, summary.json and figures into --out.",
+    )
     run.add_argument("scenario", type=Path, help="scenario file (TOML)")
     run.add_argument("--out", type=Path, required=True, help="output folder")
     run.add_argument("--engine", **engine)
     run.set_defaults(handler=command_run)
 
-    reproduce = commands.add_parser("reproduce", help="run the bundled scenarios and draw the paper's figures",
-                                    description="Run every bundled scenario into OUT/<name>/ and write "
-                                    "Figures 1-7 of the paper and OUT/index.html.")
+    reproduce = commands.add_parser(
+        "reproduce",
+        help="run the bundled scenarios and draw the paper's figures",
+        description="Run every bundled scenario into OUT/<name>/ and write "
+        "Figures 1-7 of the paper and OUT/index.html.",
+    )
     reproduce.add_argument("--out", type=Path, required=True, help="output folder")
     reproduce.add_argument("--engine", **engine)
     reproduce.set_defaults(handler=command_reproduce)
 
-    montecarlo = commands.add_parser("montecarlo", help="random initial conditions, many runs",
-                                     description="Simulate many runs from random initial conditions "
-                                     "(the scenario's [montecarlo] table) over all cores.")
+    montecarlo = commands.add_parser(
+        "montecarlo",
+        help="random initial conditions, many runs",
+        description="Simulate many runs from random initial conditions "
+        "(the scenario's [montecarlo] table) over all cores.",
+    )
     montecarlo.add_argument("scenario", type=Path, help="scenario file (TOML)")
     montecarlo.add_argument("--runs", type=int, default=None, help="override [montecarlo] runs")
     montecarlo.add_argument("--seed", type=int, default=None, help="override [montecarlo] seed")

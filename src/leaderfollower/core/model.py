@@ -29,9 +29,7 @@ def inertia_times(m1: float, m2: float, a: float, b: float) -> tuple[float, floa
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def acceleration(
-    m1: float, m2: float, c: float, v: float, omega: float, u1: float, u2: float
-) -> tuple[float, float]:
+def acceleration(m1: float, m2: float, c: float, v: float, omega: float, u1: float, u2: float) -> tuple[float, float]:
     """``η̇ = M⁻¹ (u - C(ω) η)`` of eq (2a): the robot's actual accelerations ``(v̇, ω̇)``."""
     cv, cw = coriolis_term(c, omega, v, omega)
     r1, r2 = u1 - cv, u2 - cw

@@ -156,10 +156,16 @@ def outcome(
     """
     n = e.shape[1]
     final_e, settle, peak_tau, final_theta_tilde = (np.empty(n) for _ in range(4))
-    distance = _outcome(t, e, tau, theta_hat, params, SETTLE_TOLERANCE if ok else -1.0,
-                        final_e, settle, peak_tau, final_theta_tilde)
-    return {"final_e": final_e, "settle_time": settle, "peak_tau": peak_tau,
-            "final_theta_tilde": final_theta_tilde, "initial_distance": np.array(distance)}
+    distance = _outcome(
+        t, e, tau, theta_hat, params, SETTLE_TOLERANCE if ok else -1.0, final_e, settle, peak_tau, final_theta_tilde
+    )
+    return {
+        "final_e": final_e,
+        "settle_time": settle,
+        "peak_tau": peak_tau,
+        "final_theta_tilde": final_theta_tilde,
+        "initial_distance": np.array(distance),
+    }
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -180,8 +186,9 @@ def _outcome(t, e, tau, theta_hat, params, tolerance, final_e, settle, peak_tau,
             peak = max(peak, np.sqrt(tau[k, i, 0] ** 2 + tau[k, i, 1] ** 2))
         peak_tau[i] = peak
         last = theta_hat[samples - 1, i]
-        final_theta_tilde[i] = np.sqrt((last[0] - params[i, 0]) ** 2 + (last[1] - params[i, 1]) ** 2
-                                       + (last[2] - params[i, 2]) ** 2)
+        final_theta_tilde[i] = np.sqrt(
+            (last[0] - params[i, 0]) ** 2 + (last[1] - params[i, 1]) ** 2 + (last[2] - params[i, 2]) ** 2
+        )
     return distance
 
 

@@ -30,8 +30,12 @@ from leaderfollower.engine.results import Result
 from leaderfollower.scenario.types import Scenario, Solver
 from leaderfollower.signals.reference import evaluate_signals, signal_bank
 
-STATUS_NAMES = {dop853.FINISHED: "finished", dop853.DIVERGED: "diverged", dop853.FAILED: "failed",
-                dop853.TOO_MANY_STEPS: "failed"}
+STATUS_NAMES = {
+    dop853.FINISHED: "finished",
+    dop853.DIVERGED: "diverged",
+    dop853.FAILED: "failed",
+    dop853.TOO_MANY_STEPS: "failed",
+}
 
 
 @dataclass(frozen=True)
@@ -49,23 +53,27 @@ class Trajectory:
     wall_s: float
 
 
-def integrate_compiled(
-    fleet: FleetArrays, y0: np.ndarray, times: np.ndarray, solver: Solver
-) -> Trajectory:
+def integrate_compiled(fleet: FleetArrays, y0: np.ndarray, times: np.ndarray, solver: Solver) -> Trajectory:
     """Integrate with the compiled DOP853 port from ``times[0]`` to ``times[-1]``."""
     states = np.empty((times.size, y0.size))
     start = time.perf_counter()
     status, t_stop, bad, count, nfev, accepted, rejected = dop853.integrate(
-        fleet, y0, float(times[0]), float(times[-1]), times, solver.rtol, solver.atol, solver.divergence_bound,
-        solver.max_steps, states
+        fleet,
+        y0,
+        float(times[0]),
+        float(times[-1]),
+        times,
+        solver.rtol,
+        solver.atol,
+        solver.divergence_bound,
+        solver.max_steps,
+        states,
     )
     wall = time.perf_counter() - start
     return Trajectory(times[:count], states[:count], status, t_stop, bad, nfev, accepted, rejected, wall)
 
 
-def integrate_scipy(
-    fleet: FleetArrays, y0: np.ndarray, times: np.ndarray, settings: Solver
-) -> Trajectory:
+def integrate_scipy(fleet: FleetArrays, y0: np.ndarray, times: np.ndarray, settings: Solver) -> Trajectory:
     """Integrate with SciPy's DOP853, stepping as ``solve_ivp`` does and sampling its dense output."""
     start = time.perf_counter()
     solver = DOP853(vector_field(fleet, y0.size), times[0], y0, times[-1], rtol=settings.rtol, atol=settings.atol)
@@ -126,8 +134,10 @@ def failure_message(scenario: Scenario, layout: StateLayout, trajectory: Traject
     if trajectory.status == dop853.FAILED:
         return f"integration failed at {when}: the step size fell below the spacing of floating-point times"
     if trajectory.status == dop853.TOO_MANY_STEPS:
-        return (f"integration failed at {when}: {scenario.solver.max_steps} steps taken without reaching the "
-                f"end (see [solver] max_steps)")
+        return (
+            f"integration failed at {when}: {scenario.solver.max_steps} steps taken without reaching the "
+            f"end (see [solver] max_steps)"
+        )
     index = trajectory.bad_component
     robot = layout.robot_of(index)
     if index < 0:
@@ -149,9 +159,7 @@ def build_result(scenario: Scenario, fleet: FleetArrays, trajectory: Trajectory,
     velocities = evaluate_signals(signal_bank(scenario.reference, scenario.excitation.p), times)
     reference = np.column_stack([states[:, :REFERENCE_SIZE], velocities[:, 0, 0], velocities[:, 1, 0]])
     n = len(scenario.robots)
-    theta_hat = (
-        layout.get_estimates(states).copy() if layout.has("m1_hat") else np.full((times.size, n, 3), np.nan)
-    )
+    theta_hat = layout.get_estimates(states).copy() if layout.has("m1_hat") else np.full((times.size, n, 3), np.nan)
     return Result(
         scenario_name=scenario.name,
         controller=scenario.controller,

@@ -101,9 +101,7 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as error:
-        raise ScenarioError(
-            "", f"cannot read the scenario: not UTF-8 text (byte {error.start})", source
-        ) from None
+        raise ScenarioError("", f"cannot read the scenario: not UTF-8 text (byte {error.start})", source) from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
@@ -113,9 +111,7 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     return scenario_from_dict(data, source=source, base_dir=file.parent)
 
 
-def scenario_from_dict(
-    data: Mapping[str, Any], source: str = "<dict>", base_dir: Path | None = None
-) -> Scenario:
+def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir: Path | None = None) -> Scenario:
     """Build a :class:`Scenario` from parsed TOML (nested dicts and lists).
 
     ``source`` names the origin in error messages; ``base_dir`` is where a table reference's
@@ -168,9 +164,7 @@ def _table(value: Any, path: str, what: str = "a table") -> dict[str, Any]:
     return dict(value)
 
 
-def _check_keys(
-    table: Mapping[str, Any], path: str, allowed: tuple[str, ...], required: tuple[str, ...] = ()
-) -> None:
+def _check_keys(table: Mapping[str, Any], path: str, allowed: tuple[str, ...], required: tuple[str, ...] = ()) -> None:
     """Reject unknown keys, then missing required ones (in the order of ``allowed``)."""
     for key in table:
         if key not in allowed:
@@ -225,8 +219,7 @@ def _matrix2(value: Any, path: str) -> tuple[tuple[float, ...], ...]:
     rows = []
     for k, row in enumerate(value):
         if not isinstance(row, list) or len(row) != 2:
-            raise ScenarioError(f"{path}[{k}]", f"expected a row of 2 numbers in {what}, "
-                                                f"got {_describe(row)}")
+            raise ScenarioError(f"{path}[{k}]", f"expected a row of 2 numbers in {what}, got {_describe(row)}")
         rows.append(tuple(_number(item, f"{path}[{k}][{j}]") for j, item in enumerate(row)))
     return tuple(rows)
 
@@ -273,8 +266,9 @@ def _settings(data: Mapping[str, Any], section: str, cls: type, keys: tuple[str,
     if table is None:
         return None
     _check_keys(table, section, keys)
-    values = {key: _SETTING_READERS.get(f"{section}.{key}", _number)(item, f"{section}.{key}")
-              for key, item in table.items()}
+    values = {
+        key: _SETTING_READERS.get(f"{section}.{key}", _number)(item, f"{section}.{key}") for key, item in table.items()
+    }
     return _make(cls, section, **values)
 
 
@@ -283,21 +277,16 @@ def _reference(data: Mapping[str, Any], base_dir: Path) -> Reference:
         raise ScenarioError("reference", "missing required table [reference]")
     table = _table(data["reference"], "reference", "a table [reference]")
     if "kind" not in table:
-        raise ScenarioError(
-            "reference.kind", f"missing required key (one of: {', '.join(REFERENCE_KEYS)})"
-        )
+        raise ScenarioError("reference.kind", f"missing required key (one of: {', '.join(REFERENCE_KEYS)})")
     kind = _string(table["kind"], "reference.kind")
     if kind not in REFERENCE_KEYS:
-        raise ScenarioError(
-            "reference.kind", f"expected one of {', '.join(REFERENCE_KEYS)}, got {kind!r}"
-        )
+        raise ScenarioError("reference.kind", f"expected one of {', '.join(REFERENCE_KEYS)}, got {kind!r}")
     keys = REFERENCE_KEYS[kind]
     for key in table:
         if key not in ("kind", *keys, "start"):
             raise ScenarioError(
                 "reference",
-                f"unknown key '{key}' for kind '{kind}' "
-                f"(expected one of: {', '.join(('kind', *keys, 'start'))})",
+                f"unknown key '{key}' for kind '{kind}' (expected one of: {', '.join(('kind', *keys, 'start'))})",
             )
     for key in keys:
         if key not in table:
@@ -324,9 +313,7 @@ def _reference(data: Mapping[str, Any], base_dir: Path) -> Reference:
     except ScenarioError as error:
         if error.field == "start":
             raise error.within("reference") from None
-        raise ScenarioError(
-            "reference.file", f"'{name}': column {error.field}: {error.message}"
-        ) from None
+        raise ScenarioError("reference.file", f"'{name}': column {error.field}: {error.message}") from None
 
 
 def _read_table(file: Path, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -355,9 +342,7 @@ def _read_table(file: Path, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarr
     if table.shape[0] == 0:
         raise ScenarioError("reference.file", f"'{name}': expected rows t,v,omega, got no data")
     if table.shape[1] != 3:
-        raise ScenarioError(
-            "reference.file", f"'{name}': expected 3 columns t,v,omega, got {table.shape[1]}"
-        )
+        raise ScenarioError("reference.file", f"'{name}': expected 3 columns t,v,omega, got {table.shape[1]}")
     return table[:, 0], table[:, 1], table[:, 2]
 
 
@@ -422,9 +407,7 @@ def _robots(data: Mapping[str, Any], defaults: Mapping[str, Any]) -> tuple[Robot
         raise ScenarioError("robots", "missing required array of tables [[robots]]")
     items = data["robots"]
     if not isinstance(items, list):
-        raise ScenarioError(
-            "robots", f"expected an array of tables [[robots]], got {_describe(items)}"
-        )
+        raise ScenarioError("robots", f"expected an array of tables [[robots]], got {_describe(items)}")
     robots = []
     for i, item in enumerate(items):
         path = f"robots[{i}]"
@@ -432,13 +415,9 @@ def _robots(data: Mapping[str, Any], defaults: Mapping[str, Any]) -> tuple[Robot
         _check_keys(table, path, ROBOT_KEYS, required=("name", "leader", "initial"))
         name = _string(table["name"], f"{path}.name", "a robot name as a string")
         leader = _string(table["leader"], f"{path}.leader", "a robot name or 'reference'")
-        initial_table = _table(
-            table["initial"], f"{path}.initial", "a table { x, y, theta } (v, omega optional)"
-        )
+        initial_table = _table(table["initial"], f"{path}.initial", "a table { x, y, theta } (v, omega optional)")
         _check_keys(initial_table, f"{path}.initial", INITIAL_KEYS, required=("x", "y", "theta"))
-        initial_values = {
-            key: _number(value, f"{path}.initial.{key}") for key, value in initial_table.items()
-        }
+        initial_values = {key: _number(value, f"{path}.initial.{key}") for key, value in initial_table.items()}
         initial = _make(InitialState, f"{path}.initial", **initial_values)
         offset = {}
         if "offset" in table:

@@ -181,8 +181,7 @@ class Params:
         if not self.m1 > abs(self.m2):
             raise ScenarioError(
                 "",
-                f"expected M = [[m1, m2], [m2, m1]] positive definite (m1 > |m2|), "
-                f"got m1 = {self.m1}, m2 = {self.m2}",
+                f"expected M = [[m1, m2], [m2, m1]] positive definite (m1 > |m2|), got m1 = {self.m1}, m2 = {self.m2}",
             )
 
     def as_array(self) -> np.ndarray:
@@ -340,17 +339,18 @@ class Scenario:
             raise ScenarioError("name", f"expected a non-empty string, got {self.name!r}")
         _set(self, "duration", _positive("duration", self.duration))
         if self.controller not in CONTROLLERS:
-            raise ScenarioError(
-                "controller", f"expected one of {', '.join(CONTROLLERS)}, got {self.controller!r}"
-            )
+            raise ScenarioError("controller", f"expected one of {', '.join(CONTROLLERS)}, got {self.controller!r}")
         if self.output.dt > self.duration:
             raise ScenarioError("output.dt", f"expected at most the duration {self.duration}")
         samples = self.duration / self.output.dt + 2
         values = samples * (REFERENCE_SIZE + len(self.robots) * STRIDE[CONTROLLER_CODES[self.controller]])
         if samples > MAX_SAMPLES or values > MAX_SAMPLED_VALUES:
-            raise ScenarioError("output.dt", f"expected at most {MAX_SAMPLES:.0e} samples and {MAX_SAMPLED_VALUES:.0e} "
-                                             f"sampled values, got duration / dt = {samples - 2:.3g} samples of "
-                                             f"{values / samples:.0f} values")
+            raise ScenarioError(
+                "output.dt",
+                f"expected at most {MAX_SAMPLES:.0e} samples and {MAX_SAMPLED_VALUES:.0e} "
+                f"sampled values, got duration / dt = {samples - 2:.3g} samples of "
+                f"{values / samples:.0f} values",
+            )
         robots = tuple(self.robots)
         if not robots:
             raise ScenarioError("robots", "expected at least one robot")
@@ -397,5 +397,8 @@ class Scenario:
             bad = ~np.isfinite(values[:, row, :]).all(axis=1)
             if bad.any():
                 when = float(grid[np.argmax(bad)])
-                raise ScenarioError(name, f"expected a signal finite on [0, {self.duration}], "
-                                          f"got a non-finite value or derivative at t = {when:g}")
+                raise ScenarioError(
+                    name,
+                    f"expected a signal finite on [0, {self.duration}], "
+                    f"got a non-finite value or derivative at t = {when:g}",
+                )

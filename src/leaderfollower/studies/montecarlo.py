@@ -46,8 +46,9 @@ def run_scenario(scenario: Scenario, spec: MonteCarlo, run: int) -> Scenario:
     robots = tuple(
         dataclasses.replace(
             robot,
-            initial=InitialState(x=float(x), y=float(y), theta=float(theta), v=robot.initial.v,
-                                 omega=robot.initial.omega),
+            initial=InitialState(
+                x=float(x), y=float(y), theta=float(theta), v=robot.initial.v, omega=robot.initial.omega
+            ),
         )
         for robot, (x, y, theta) in zip(scenario.robots, poses, strict=True)
     )
@@ -91,9 +92,7 @@ class Study:
     def summary(self) -> dict[str, Any]:
         settle = self.run_settle_time()
         finite = settle[np.isfinite(settle)]
-        percentiles = {
-            f"p{q}": (float(np.percentile(finite, q)) if finite.size else None) for q in (10, 50, 90, 99)
-        }
+        percentiles = {f"p{q}": (float(np.percentile(finite, q)) if finite.size else None) for q in (10, 50, 90, 99)}
         percentiles["max"] = float(finite.max()) if finite.size else None
         statuses = [row["status"] for row in self.rows]
         worst = self.slowest(1)
@@ -154,7 +153,7 @@ class _RunContext:
         self.integrate = ENGINES[scenario.solver.engine]
         self.names = scenario.names
         prefix = f"{self.names[0]}_"
-        self.per_robot = [c[len(prefix):] for c in study_columns(scenario) if c.startswith(prefix)]
+        self.per_robot = [c[len(prefix) :] for c in study_columns(scenario) if c.startswith(prefix)]
 
     def row(self, run: int) -> dict[str, Any]:
         """Simulate run ``run`` and return its row of the study's table."""
@@ -170,8 +169,14 @@ class _RunContext:
         else:
             theta_hat = np.full((trajectory.times.size, len(self.names), 3), np.nan)
         status = STATUS_NAMES[trajectory.status]
-        values = outcome(trajectory.times, signals[:, :, E : E + 3], signals[:, :, TAU : TAU + 2], theta_hat,
-                         fleet.params, status == "finished")
+        values = outcome(
+            trajectory.times,
+            signals[:, :, E : E + 3],
+            signals[:, :, TAU : TAU + 2],
+            theta_hat,
+            fleet.params,
+            status == "finished",
+        )
         values.update(x0=blocks[:, X], y0=blocks[:, Y], theta0=blocks[:, THETA])
         row: dict[str, Any] = {
             "run": run,
@@ -230,9 +235,7 @@ def montecarlo(
     return Study(scenario=scenario, spec=spec, columns=study_columns(scenario), rows=ordered, interrupted=interrupted)
 
 
-def _run_in_threads(
-    context: _RunContext, workers: int, record: Callable[[dict[str, Any]], None]
-) -> bool:
+def _run_in_threads(context: _RunContext, workers: int, record: Callable[[dict[str, Any]], None]) -> bool:
     """Run the study over threads (the compiled engine releases the GIL); returns whether it was
     interrupted. Runs under way when Ctrl-C arrives finish (a run takes milliseconds) and are kept."""
     pool = ThreadPoolExecutor(max_workers=workers)

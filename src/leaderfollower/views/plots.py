@@ -460,8 +460,14 @@ def draw_settle_vs_distance(fig: MplFigure, study) -> None:
     ax.scatter(distance[done], settle[done], s=8, color="tab:blue", label="settled")
     if (~done).any():
         top = float(study.scenario.duration)
-        ax.scatter(distance[~done], np.full((~done).sum(), top), s=14, marker="x", color="tab:red",
-                   label=f"never settled (drawn at {top:g} s)")
+        ax.scatter(
+            distance[~done],
+            np.full((~done).sum(), top),
+            s=14,
+            marker="x",
+            color="tab:red",
+            label=f"never settled (drawn at {top:g} s)",
+        )
     ax.set_xlabel("initial distance to the formation max_i |e_i(0)|")
     ax.set_ylabel("settling time [s]")
     ax.grid(True, alpha=0.3)
@@ -497,9 +503,16 @@ def montecarlo_figures(study, slow: Mapping[int, Result], outdir: Path) -> list[
          "Settling time against the initial distance to the formation, max_i |e_i(0)|."),
     ]  # fmt: skip
     if slow:
-        figures.append(("slowest_runs.png", draw_slowest_runs, slow, (6.4, 1.6 + 1.5 * len(slow)),
-                        f"Formation errors |e_i| of the {len(slow)} slowest runs, re-simulated alone from "
-                        "their recorded initial conditions."))
+        figures.append(
+            (
+                "slowest_runs.png",
+                draw_slowest_runs,
+                slow,
+                (6.4, 1.6 + 1.5 * len(slow)),
+                f"Formation errors |e_i| of the {len(slow)} slowest runs, re-simulated alone from "
+                "their recorded initial conditions.",
+            )
+        )
     written = []
     for filename, draw, data, size, caption in figures:
         _save(draw, data, outdir / filename, size, f"{name}: {study.spec.runs} runs, seed {study.spec.seed}")
