@@ -150,7 +150,9 @@ def dynamic_run(tmp_path_factory) -> Run:
 def test_run_succeeds_and_prints_the_table(adaptive_run):
     proc = adaptive_run.proc
     assert proc.returncode == 0, proc.stderr
-    assert proc.stderr == ""
+    # the paper's robots pass within 9 cm of each other during the catch-up: one warning, nothing else
+    (warning,) = proc.stderr.splitlines()
+    assert warning.startswith("leaderfollower: warning: ") and "robots alpha and charlie" in warning
     assert "Traceback" not in proc.stdout
     lines = proc.stdout.splitlines()
     for name in RENAMED.values():

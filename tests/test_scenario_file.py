@@ -145,11 +145,13 @@ params = { m1 = 1.0 }
 [[robots]]
 name = "A"
 leader = "reference"
+offset = [0.0, 0.0]
 initial = { x = 0.0, y = 0.0, theta = 0.0 }
 gains = { gamma = 5.0 }
 [[robots]]
 name = "B"
 leader = "A"
+offset = [1.0, -1.0]
 initial = { x = 1, y = 2, theta = 3, v = 0.5, omega = -0.5 }
 params = { c = 0.3 }
 rho0 = 2.0
@@ -180,7 +182,6 @@ def test_missing_keys_take_the_dataclass_defaults(tmp_path: Path) -> None:
     assert scenario.robots[1].params == Params(c=0.3)
     assert scenario.output == Output() and scenario.solver == Solver()
     assert scenario.montecarlo is None
-    assert scenario.robots[0].offset == (0.0, 0.0)
 
 
 EQUIVALENT_TEXT = """
@@ -209,6 +210,7 @@ B = [[2.0, 0.0], [0.0, 2.0]]
 [[robots]]
 name = "R1"
 leader = "reference"
+offset = [0.0, 0.0]
 initial = { x = -1.0, y = -2.0, theta = 0.0 }
 [[robots]]
 name = "R2"
@@ -233,7 +235,7 @@ def test_scenario_built_in_python_equals_the_loaded_one(tmp_path: Path) -> None:
         controller="dynamic",
         reference=ExpressionReference("1 + 0.5*sin(0.2*t)", "0.5*sin(0.3*t)", (1.0, 2.0, 0.5)),
         robots=(
-            Robot("R1", "reference", InitialState(-1.0, -2.0, 0.0), gains=Gains(kd=10.0), B=B, rho0=0.5),
+            Robot("R1", "reference", InitialState(-1.0, -2.0, 0.0), (0.0, 0.0), gains=Gains(kd=10.0), B=B, rho0=0.5),
             Robot(
                 "R2",
                 "R1",
@@ -388,8 +390,8 @@ CORPUS: list[tuple[str, str, str, dict[str, str]]] = [
     ),  # fmt: skip
     ("missing-robots", HEAD + MONTECARLO, "robots", {}),
     ("no-robots", edit("duration = 100.0\n", "duration = 100.0\nrobots = []\n", HEAD), "robots", {}),
-    ("missing-robot-leader", edit('leader = "reference"\n', ""), "robots[0].leader", {}),
-    ("missing-initial-x", edit(R1_INITIAL, "initial = { y = -2.0, theta = 0.0 }"), "robots[0].initial.x", {}),
+    ("missing-robot-leader", edit('leader = "reference"\n', ""), "robots[0] (R1).leader", {}),
+    ("missing-initial-x", edit(R1_INITIAL, "initial = { y = -2.0, theta = 0.0 }"), "robots[0] (R1).initial.x", {}),
     ("unknown-top-level", edit('controller = "adaptive"\n', 'controller = "adaptive"\ncolour = 1\n'), "", {}),
     (
         "unknown-in-reference",
@@ -397,12 +399,17 @@ CORPUS: list[tuple[str, str, str, dict[str, str]]] = [
         "reference",
         {},
     ),
-    ("unknown-in-robot", edit(R1_GAINS, "gainz = { kx = 2.0 }"), "robots[0]", {}),
-    ("unknown-in-gains", edit(R1_GAINS, "gains = { kz = 2.0 }"), "robots[0].gains", {}),
+    ("unknown-in-robot", edit(R1_GAINS, "gainz = { kx = 2.0 }"), "robots[0] (R1)", {}),
+    ("unknown-in-gains", edit(R1_GAINS, "gains = { kz = 2.0 }"), "robots[0] (R1).gains", {}),
     ("unknown-in-defaults", edit("estimate0 = [0.0, 0.0, 0.0]\n", "kd = 1.0\n"), "defaults", {}),
     ("unknown-in-default-gains", edit(DEFAULT_GAINS, "gains = { k = 1.0 }"), "defaults.gains", {}),
     ("unknown-in-solver", edit('engine = "compiled"', 'method = "rk45"'), "solver", {}),
-    ("unknown-in-initial", edit(R1_INITIAL, "initial = { x = 1, y = 2, theta = 0, z = 0 }"), "robots[0].initial", {}),
+    (
+        "unknown-in-initial",
+        edit(R1_INITIAL, "initial = { x = 1, y = 2, theta = 0, z = 0 }"),
+        "robots[0] (R1).initial",
+        {},
+    ),
     ("duration-string", edit("duration = 100.0", 'duration = "100"'), "duration", {}),
     ("duration-bool", edit("duration = 100.0", "duration = true"), "duration", {}),
     ("robots-as-table", HEAD + '[robots]\nname = "R1"\n', "robots", {}),
@@ -423,45 +430,51 @@ CORPUS: list[tuple[str, str, str, dict[str, str]]] = [
         "output",
         {},
     ),  # fmt: skip
-    ("offset-3-numbers", edit("offset = [-1.0, 0.0]", "offset = [-1.0, 0.0, 0.0]"), "robots[1].offset", {}),
-    ("offset-of-strings", edit("offset = [-1.0, 0.0]", 'offset = ["-1", 0.0]'), "robots[1].offset[0]", {}),
-    ("B-3x2", edit(R1_B, "B = [[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]]"), "robots[0].B", {}),
-    ("B-row-too-short", edit(R1_B, "B = [[1.0], [0.0, 1.0]]"), "robots[0].B[0]", {}),
-    ("initial-as-list", edit(R1_INITIAL, "initial = [-1.0, -2.0, 0.0]"), "robots[0].initial", {}),
-    ("gains-as-string", edit(R1_GAINS, 'gains = "fast"'), "robots[0].gains", {}),
-    ("gain-as-string", edit(R1_GAINS, 'gains = { kx = "2" }'), "robots[0].gains.kx", {}),
+    ("offset-3-numbers", edit("offset = [-1.0, 0.0]", "offset = [-1.0, 0.0, 0.0]"), "robots[1] (R2).offset", {}),
+    ("offset-of-strings", edit("offset = [-1.0, 0.0]", 'offset = ["-1", 0.0]'), "robots[1] (R2).offset[0]", {}),
+    ("B-3x2", edit(R1_B, "B = [[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]]"), "robots[0] (R1).B", {}),
+    ("B-row-too-short", edit(R1_B, "B = [[1.0], [0.0, 1.0]]"), "robots[0] (R1).B[0]", {}),
+    ("initial-as-list", edit(R1_INITIAL, "initial = [-1.0, -2.0, 0.0]"), "robots[0] (R1).initial", {}),
+    ("gains-as-string", edit(R1_GAINS, 'gains = "fast"'), "robots[0] (R1).gains", {}),
+    ("gain-as-string", edit(R1_GAINS, 'gains = { kx = "2" }'), "robots[0] (R1).gains.kx", {}),
     ("name-number", edit('name = "corpus"', "name = 5"), "name", {}),
     ("robot-name-number", edit('name = "R1"', "name = 1"), "robots[0].name", {}),
     ("controller-number", edit('controller = "adaptive"', "controller = 2"), "controller", {}),
     ("expression-number", edit('omega = "0.5*sin(0.3*t)"', "omega = 0.5"), "reference.omega", {}),
     ("start-2-numbers", edit("start = [0.0, 0.0, 0.0]", "start = [0.0, 0.0]"), "reference.start", {}),
-    ("estimate0-2-numbers", edit(R1_GAINS, "estimate0 = [0.0, 0.0]"), "robots[0].estimate0", {}),
+    ("estimate0-2-numbers", edit(R1_GAINS, "estimate0 = [0.0, 0.0]"), "robots[0] (R1).estimate0", {}),
     ("duration-nan", edit("duration = 100.0", "duration = nan"), "duration", {}),
     ("duration-inf", edit("duration = 100.0", "duration = inf"), "duration", {}),
-    ("gain-inf", edit(R1_GAINS, "gains = { kx = inf }"), "robots[0].gains.kx", {}),
+    ("gain-inf", edit(R1_GAINS, "gains = { kx = inf }"), "robots[0] (R1).gains.kx", {}),
     ("default-gain-nan", edit(DEFAULT_GAINS, "gains = { kd = nan }"), "defaults.gains.kd", {}),
-    ("initial-nan", edit(R1_INITIAL, "initial = { x = nan, y = -2.0, theta = 0.0 }"), "robots[0].initial.x", {}),
-    ("initial-theta-inf", edit(R1_INITIAL, "initial = { x = 0, y = 0, theta = -inf }"), "robots[0].initial.theta", {}),
+    ("initial-nan", edit(R1_INITIAL, "initial = { x = nan, y = -2.0, theta = 0.0 }"), "robots[0] (R1).initial.x", {}),
+    (
+        "initial-theta-inf",
+        edit(R1_INITIAL, "initial = { x = 0, y = 0, theta = -inf }"),
+        "robots[0] (R1).initial.theta",
+        {},
+    ),
     ("huge-integer", edit("duration = 100.0", "duration = 1" + "0" * 400), "duration", {}),
-    ("gain-negative", edit(R1_GAINS, "gains = { kx = -1.0 }"), "robots[0].gains.kx", {}),
-    ("gain-zero", edit(R1_GAINS, "gains = { kd = 0 }"), "robots[0].gains.kd", {}),
+    ("gain-negative", edit(R1_GAINS, "gains = { kx = -1.0 }"), "robots[0] (R1).gains.kx", {}),
+    ("gain-zero", edit(R1_GAINS, "gains = { kd = 0 }"), "robots[0] (R1).gains.kd", {}),
     ("default-gain-negative", edit(DEFAULT_GAINS, "gains = { gamma = -10.0 }"), "defaults.gains.gamma", {}),
-    ("rho0-negative", edit(R1_GAINS, "rho0 = -1.0"), "robots[0].rho0", {}),
+    ("rho0-negative", edit(R1_GAINS, "rho0 = -1.0"), "robots[0] (R1).rho0", {}),
     ("dt-zero", edit("dt = 0.05", "dt = 0.0"), "output.dt", {}),
     ("dt-negative", edit("dt = 0.05", "dt = -0.05"), "output.dt", {}),
     ("dt-above-duration", edit("dt = 0.05", "dt = 200.0"), "output.dt", {}),
     ("rtol-zero", edit("rtol = 1e-8", "rtol = 0.0"), "solver.rtol", {}),
     ("rtol-negative", edit("rtol = 1e-8", "rtol = -1e-8"), "solver.rtol", {}),
     ("unknown-engine", edit('engine = "compiled"', 'engine = "rk4"'), "solver.engine", {}),
-    ("B-singular", edit(R1_B, "B = [[1.0, 2.0], [2.0, 4.0]]"), "robots[0].B", {}),
+    ("B-singular", edit(R1_B, "B = [[1.0, 2.0], [2.0, 4.0]]"), "robots[0] (R1).B", {}),
     ("default-B-singular", edit("B = [[1.0, 0.0], [0.0, 1.0]]", "B = [[0.0, 0.0], [0.0, 0.0]]"), "defaults.B", {}),
-    ("M-indefinite", edit(R1_GAINS, "params = { m1 = 0.2 }"), "robots[0].params", {}),
+    ("M-indefinite", edit(R1_GAINS, "params = { m1 = 0.2 }"), "robots[0] (R1).params", {}),
     ("default-M-indefinite", edit("m1 = 0.6227", "m1 = 0.1"), "defaults.params", {}),
-    ("leader-cycle", edit('leader = "R1"', 'leader = "R3"'), "robots[1].leader", {}),
-    ("leader-unknown", edit('leader = "R2"', 'leader = "R9"'), "robots[2].leader", {}),
-    ("leader-self", edit('leader = "R1"', 'leader = "R2"'), "robots[1].leader", {}),
-    ("duplicate-name", edit('name = "R3"', 'name = "R2"\n'), "robots[2].name", {}),
-    ("reserved-name", edit('name = "R3"', 'name = "reference"'), "robots[2].name", {}),
+    ("leader-cycle", edit('leader = "R1"', 'leader = "R3"'), "robots[1] (R2).leader", {}),
+    ("leader-unknown", edit('leader = "R2"', 'leader = "R9"'), "robots[2] (R3).leader", {}),
+    ("leader-self", edit('leader = "R1"', 'leader = "R2"'), "robots[1] (R2).leader", {}),
+    ("duplicate-name", edit('name = "R3"', 'name = "R2"\n'), "robots[2] (R2).name", {}),
+    ("reserved-name", edit('name = "R3"', 'name = "reference"'), "robots[2] (reference).name", {}),
+    ("missing-offset", edit("offset = [-1.0, 0.0]\n", ""), "robots[1] (R2).offset", {}),
     ("unknown-controller", edit('controller = "adaptive"', 'controller = "pid"'), "controller", {}),
     ("unknown-reference-kind", edit('kind = "expression"', 'kind = "spline"'), "reference.kind", {}),
     ("unsafe-import", edit('v = "1 + 0.5*sin(0.2*t)"', "v = \"__import__('os').system('true')\""), "reference.v", {}),
@@ -525,7 +538,7 @@ def test_unknown_key_lists_the_keys_expected(tmp_path: Path) -> None:
     with pytest.raises(ScenarioError) as caught:
         load_scenario(path)
     assert str(caught.value) == (
-        f"{path}: robots[0]: unknown key 'gainz' (expected one of: name, leader, offset, "
+        f"{path}: robots[0] (R1): unknown key 'gainz' (expected one of: name, leader, offset, "
         "initial, params, gains, estimate0, B, rho0)"
     )
 
@@ -535,7 +548,7 @@ def test_a_bad_value_names_the_path_and_the_expectation(tmp_path: Path) -> None:
     path = write(tmp_path, text, "x.toml")
     with pytest.raises(ScenarioError) as caught:
         load_scenario(path)
-    assert str(caught.value) == f"{path}: robots[2].gains.kx: expected a positive number, got -1.0"
+    assert str(caught.value) == f"{path}: robots[2] (R3).gains.kx: expected a positive number, got -1.0"
 
 
 def test_missing_file(tmp_path: Path) -> None:

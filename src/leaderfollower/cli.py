@@ -43,12 +43,27 @@ def write_run(result: Result, out: Path) -> list:
     return run_figures(result, out)
 
 
-def _report(result: Result) -> None:
+def _report(result: Result, scenario: Scenario) -> None:
+    """Print the run's table; on stderr, why it failed, or else a warning when two robots came
+    closer than ``[output] min_separation_warning`` (the exit code stays that of the run)."""
     from leaderfollower.views.report import format_summary_table  # noqa: PLC0415
 
-    print(format_summary_table(result.summary()))
-    if not result.ok:
+    summary = result.summary()
+    print(format_summary_table(summary))
+    if not result.ok:  # the one line that says why; a warning would only bury it
         print(f"leaderfollower: {result.scenario_name}: {result.message}", file=sys.stderr)
+        return
+    closest, limit = summary["min_separation"], scenario.output.min_separation_warning
+    if closest is not None and closest["distance"] is not None and closest["distance"] < limit:
+        first, second = closest["pair"]
+        print(
+            one_line(
+                f"leaderfollower: warning: {result.scenario_name}: robots {first} and {second} come within "
+                f"{closest['distance']:.3g} m of each other at t = {closest['time']:g} s "
+                f"(below [output] min_separation_warning = {limit:g} m)"
+            ),
+            file=sys.stderr,
+        )
 
 
 def _simulate(scenario: Scenario, engine: str | None) -> Result:
@@ -64,7 +79,7 @@ def command_run(args: argparse.Namespace) -> int:
     out = _output_dir(args.out)
     result = _simulate(scenario, args.engine)
     write_run(result, out)
-    _report(result)
+    _report(result, scenario)
     return EXIT_OK if result.ok else EXIT_NUMERICAL_FAILURE
 
 
@@ -83,7 +98,7 @@ def command_reproduce(args: argparse.Namespace) -> int:
         result = _simulate(scenario, args.engine)
         results[scenario.name] = result
         run_pages += [figure.in_folder(scenario.name) for figure in write_run(result, out / scenario.name)]
-        _report(result)
+        _report(result, scenario)
     figures = paper_figures(results, out) + run_pages
     index = write_index(out, figures, {name: result.summary() for name, result in results.items()})
     print(f"wrote {index}")
@@ -104,6 +119,13 @@ def _study_spec(scenario: Scenario, args: argparse.Namespace) -> MonteCarlo:
     return spec
 
 
+def _settle_tolerance(value: float | None) -> float | None:
+    """``--settle-tolerance``: a positive, finite number (None: the scenario's own)."""
+    if value is not None and not (0.0 < value < float("inf")):
+        raise InputError(f"--settle-tolerance: expected a positive number, got {value}")
+    return value
+
+
 def command_montecarlo(args: argparse.Namespace) -> int:
     from leaderfollower.scenario.toml import load_scenario  # noqa: PLC0415
     from leaderfollower.studies.montecarlo import montecarlo, slowest_results, write_study  # noqa: PLC0415
@@ -112,7 +134,14 @@ def command_montecarlo(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     spec = _study_spec(scenario, args)
     out = _output_dir(args.out)
-    study = montecarlo(scenario, spec.runs, spec.seed, args.workers, progress=not args.no_progress)
+    study = montecarlo(
+        scenario,
+        spec.runs,
+        spec.seed,
+        args.workers,
+        progress=not args.no_progress,
+        settle_tolerance=_settle_tolerance(args.settle_tolerance),
+    )
     write_study(study, out)
     montecarlo_figures(study, slowest_results(study), out)
     summary = study.summary()
@@ -124,6 +153,18 @@ def command_montecarlo(args: argparse.Namespace) -> int:
     if study.interrupted:
         print("leaderfollower: interrupted; wrote the runs finished so far", file=sys.stderr)
         return EXIT_INTERRUPTED
+    return EXIT_OK
+
+
+def command_list(args: argparse.Namespace) -> int:
+    from leaderfollower.scenario.bundled import bundled_scenarios  # noqa: PLC0415
+    from leaderfollower.scenario.toml import load_scenario  # noqa: PLC0415
+
+    scenarios = [load_scenario(path) for path in bundled_scenarios()]
+    width = max(len(scenario.name) for scenario in scenarios)
+    for scenario in scenarios:
+        what = f"{scenario.controller}, {len(scenario.robots)} robots, {scenario.duration:g} s"
+        print(f"{scenario.name:<{width}}  {what:<28}  {scenario.description}")
     return EXIT_OK
 
 
@@ -141,7 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="simulate one scenario file",
         description="Simulate one scenario file; write results.npz, summary.json and figures into --out.",
     )
-    run.add_argument("scenario", type=Path, help="scenario file (TOML)")
+    run.add_argument("scenario", type=Path, help="scenario file (TOML) or a bundled scenario's name")
     run.add_argument("--out", type=Path, required=True, help="output folder")
     run.add_argument("--engine", **engine)
     run.set_defaults(handler=command_run)
@@ -162,13 +203,28 @@ def build_parser() -> argparse.ArgumentParser:
         description="Simulate many runs from random initial conditions "
         "(the scenario's [montecarlo] table) over all cores.",
     )
-    montecarlo.add_argument("scenario", type=Path, help="scenario file (TOML)")
+    montecarlo.add_argument("scenario", type=Path, help="scenario file (TOML) or a bundled scenario's name")
     montecarlo.add_argument("--runs", type=int, default=None, help="override [montecarlo] runs")
     montecarlo.add_argument("--seed", type=int, default=None, help="override [montecarlo] seed")
     montecarlo.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
     montecarlo.add_argument("--out", type=Path, required=True, help="output folder")
+    montecarlo.add_argument(
+        "--settle-tolerance",
+        type=float,
+        default=None,
+        metavar="E",
+        help="|e| below which a robot counts as settled (overrides [output] settle_tolerance, default 1e-3)",
+    )
     montecarlo.add_argument("--no-progress", action="store_true", help="no progress bar")
     montecarlo.set_defaults(handler=command_montecarlo)
+
+    listing = commands.add_parser(
+        "list",
+        help="the bundled scenarios",
+        description="Print the bundled scenarios, one line each: name, controller, fleet, horizon, what it is. "
+        "Any of these names can be given to run or montecarlo in place of a file.",
+    )
+    listing.set_defaults(handler=command_list)
     return parser
 
 

@@ -22,7 +22,8 @@ import numpy as np
 from numba import njit
 
 SETTLE_TOLERANCE = 1e-3
-"""``|e|`` below which a robot counts as settled (and a run as converged)."""
+"""Default ``|e|`` below which a robot counts as settled (and a run as converged); a scenario's
+``[output] settle_tolerance`` sets its own."""
 
 ARRAYS = (
     "t", "names", "leaders", "x", "y", "theta", "v", "omega", "rho",
@@ -54,6 +55,7 @@ class Result:
     status: str = "finished"  # finished | diverged | failed
     message: str = ""
     solver: dict[str, Any] = field(default_factory=dict)
+    settle_tolerance: float = SETTLE_TOLERANCE
 
     @property
     def ok(self) -> bool:
@@ -81,20 +83,22 @@ class Result:
 
     def outcome(self) -> dict[str, np.ndarray]:
         """Per-robot final ``|e|``, settling time (NaN: never), peak ``|τ|``, final ``|Θ̃|``."""
-        return outcome(self.t, self.e, self.tau, self.theta_hat, self.params, self.ok)
+        return outcome(self.t, self.e, self.tau, self.theta_hat, self.params, self.ok, self.settle_tolerance)
 
     def summary(self) -> dict[str, Any]:
-        """Per-robot final errors, peak torque and settling time, and the solver's statistics."""
-        final = -1
+        """Per-robot final errors, peak torque and settling time, the closest approach of any two
+        robots, and the solver's statistics."""
         adaptive = self.controller == "adaptive"
         values = self.outcome()
+        n = len(self.names)
+        final_eta_tilde = np.linalg.norm(self.eta_tilde[-1], axis=-1) if self.t.size else np.full(n, np.nan)
         robots = []
         for i, name in enumerate(self.names.tolist()):
             robots.append({
                 "name": name,
                 "leader": str(self.leaders[i]),
                 "final_e": _number(values["final_e"][i]),
-                "final_eta_tilde": _number(self.velocity_error_norm[final, i]),
+                "final_eta_tilde": _number(final_eta_tilde[i]),
                 "final_theta_tilde": _number(values["final_theta_tilde"][i]) if adaptive else None,
                 "peak_tau": _number(values["peak_tau"][i]),
                 "settle_time": _number(values["settle_time"][i]),
@@ -104,10 +108,27 @@ class Result:
             "controller": self.controller,
             "status": self.status,
             "message": self.message,
-            "t_final": _number(self.t[final]),
-            "settle_tolerance": SETTLE_TOLERANCE,
+            "t_final": _number(self.t[-1]) if self.t.size else None,
+            "settle_tolerance": self.settle_tolerance,
+            "min_separation": self.min_separation(),
             "robots": robots,
             "solver": dict(self.solver),
+        }
+
+    def min_separation(self) -> dict[str, Any] | None:
+        """The smallest distance between any two robots over the samples, ``{"distance", "time",
+        "pair"}`` (None for a single robot or no finite samples)."""
+        if len(self.names) < 2 or self.t.size == 0:
+            return None
+        distance, sample, first, second = closest_approach(
+            np.ascontiguousarray(self.x, dtype=float), np.ascontiguousarray(self.y, dtype=float)
+        )
+        if sample < 0:
+            return None
+        return {
+            "distance": _number(distance),
+            "time": _number(self.t[sample]),
+            "pair": [str(self.names[first]), str(self.names[second])],
         }
 
     def save(self, path: str | os.PathLike[str]) -> Path:
@@ -119,6 +140,7 @@ class Result:
             "status": self.status,
             "message": self.message,
             "solver": self.solver,
+            "settle_tolerance": self.settle_tolerance,
         }
         arrays = {name: getattr(self, name) for name in ARRAYS}
         arrays["names"] = np.asarray(self.names, dtype=str)
@@ -141,23 +163,30 @@ class Result:
             status=meta["status"],
             message=meta["message"],
             solver=meta["solver"],
+            settle_tolerance=float(meta.get("settle_tolerance", SETTLE_TOLERANCE)),
             **arrays,
         )
 
 
 def outcome(
-    t: np.ndarray, e: np.ndarray, tau: np.ndarray, theta_hat: np.ndarray, params: np.ndarray, ok: bool
+    t: np.ndarray,
+    e: np.ndarray,
+    tau: np.ndarray,
+    theta_hat: np.ndarray,
+    params: np.ndarray,
+    ok: bool,
+    tolerance: float = SETTLE_TOLERANCE,
 ) -> dict[str, np.ndarray]:
     """Per-robot final ``|e|``, settling time (NaN: never), peak ``|τ|`` and final ``|Θ̃|``.
 
-    The settling time is the first sample time from which ``|e|`` stays below SETTLE_TOLERANCE
+    The settling time is the first sample time from which ``|e|`` stays below ``tolerance``
     (NaN unless ``ok``); ``initial_distance`` is max_i |e_i(0)|. One compiled pass over the samples
     serves single runs and Monte-Carlo rows alike, so both give the same numbers to the last bit.
     """
     n = e.shape[1]
     final_e, settle, peak_tau, final_theta_tilde = (np.empty(n) for _ in range(4))
     distance = _outcome(
-        t, e, tau, theta_hat, params, SETTLE_TOLERANCE if ok else -1.0, final_e, settle, peak_tau, final_theta_tilde
+        t, e, tau, theta_hat, params, tolerance if ok else -1.0, final_e, settle, peak_tau, final_theta_tilde
     )
     return {
         "final_e": final_e,
@@ -190,6 +219,35 @@ def _outcome(t, e, tau, theta_hat, params, tolerance, final_e, settle, peak_tau,
             (last[0] - params[i, 0]) ** 2 + (last[1] - params[i, 1]) ** 2 + (last[2] - params[i, 2]) ** 2
         )
     return distance
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def closest_approach(x: np.ndarray, y: np.ndarray) -> tuple[float, int, int, int]:
+    """``(distance, sample, i, j)``: the closest two robots over all samples of the positions
+    ``x, y`` (T, N), ``i < j``; sample -1 when no pair is finite. At each sample a sweep over the
+    robots sorted by x stops as soon as the x-gap exceeds the closest distance found; it starts
+    from the distance, at this sample, of the previous sample's closest pair, which robots keep
+    for many samples, so a sample costs about O(N log N) rather than O(N²)."""
+    samples, robots = x.shape
+    best, best_k, best_i, best_j = np.inf, -1, -1, -1
+    pair_i, pair_j = 0, 1
+    for k in range(samples):
+        bound = np.hypot(x[k, pair_i] - x[k, pair_j], y[k, pair_i] - y[k, pair_j])
+        if not bound < np.inf:  # NaN or inf: no finite bound to start from
+            bound = np.inf
+        order = np.argsort(x[k])
+        for a in range(robots):
+            i = order[a]
+            for b in range(a + 1, robots):
+                j = order[b]
+                if x[k, j] - x[k, i] >= bound:
+                    break
+                d = np.hypot(x[k, i] - x[k, j], y[k, i] - y[k, j])
+                if d < bound:
+                    bound, pair_i, pair_j = d, min(i, j), max(i, j)
+        if bound < best:
+            best, best_k, best_i, best_j = bound, k, pair_i, pair_j
+    return best, best_k, best_i, best_j
 
 
 def _number(value: float) -> float | None:

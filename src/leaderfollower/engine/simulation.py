@@ -179,6 +179,7 @@ def build_result(scenario: Scenario, fleet: FleetArrays, trajectory: Trajectory,
         reference=reference,
         params=fleet.params.copy(),
         status=STATUS_NAMES[trajectory.status],
+        settle_tolerance=scenario.output.settle_tolerance,
         message=failure_message(scenario, layout, trajectory),
         solver={
             "engine": engine,

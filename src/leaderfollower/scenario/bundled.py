@@ -28,8 +28,17 @@ def bundled_scenarios() -> list[Path]:
 
 def bundled_scenario(name: str) -> Path:
     """Path of the bundled scenario ``name`` (without ``.toml``)."""
-    path = scenarios_dir() / f"{name}.toml"
-    if not path.is_file():
+    path = bundled_path(name)
+    if path is None:
         known = ", ".join(p.stem for p in bundled_scenarios())
         raise FileNotFoundError(f"no bundled scenario '{name}' (bundled: {known})")
     return path
+
+
+def bundled_path(name: str) -> Path | None:
+    """The bundled scenario called ``name`` (``paper-pe-adaptive`` or ``paper-pe-adaptive.toml``),
+    or None when ``name`` is a path or names no bundled scenario."""
+    if not name or "/" in name or "\\" in name or name.startswith("."):
+        return None
+    path = scenarios_dir() / (name if name.endswith(".toml") else f"{name}.toml")
+    return path if path.is_file() else None

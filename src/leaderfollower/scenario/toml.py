@@ -27,6 +27,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from leaderfollower.errors import ScenarioError
+from leaderfollower.scenario.bundled import bundled_path
 from leaderfollower.scenario.types import (
     Excitation,
     ExpressionReference,
@@ -42,6 +43,7 @@ from leaderfollower.scenario.types import (
     Solver,
     TableReference,
     VanishingReference,
+    robot_path,
 )
 
 __all__ = ["load_scenario", "scenario_from_dict", "with_overrides"]
@@ -50,6 +52,7 @@ T = TypeVar("T")
 
 TOP_KEYS = (
     "name",
+    "description",
     "duration",
     "controller",
     "output",
@@ -60,7 +63,7 @@ TOP_KEYS = (
     "robots",
     "montecarlo",
 )
-OUTPUT_KEYS = ("dt",)
+OUTPUT_KEYS = ("dt", "settle_tolerance", "min_separation_warning")
 SOLVER_KEYS = ("rtol", "atol", "engine", "divergence_bound", "max_steps")
 EXCITATION_KEYS = ("p", "rho0", "F_threshold")
 MONTECARLO_KEYS = ("runs", "seed", "position_spread", "heading_spread")
@@ -85,16 +88,24 @@ _MISSING = object()
 def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     """Read a TOML scenario file; any problem is one :class:`ScenarioError` naming the file.
 
-    A table reference's CSV file is looked up relative to the scenario file's folder.
+    ``path`` may also name a bundled scenario (``"paper-pe-adaptive"``, see ``leaderfollower
+    list``) when no such file exists. A table reference's CSV file is looked up relative to the
+    scenario file's folder.
     """
     source = os.fspath(path)
     file = Path(source)
+    if not file.exists() and (bundled := bundled_path(source)) is not None:
+        source, file = str(bundled), bundled
     try:
         raw = file.read_bytes()
     except IsADirectoryError:
         raise ScenarioError("", "cannot read the scenario: it is a directory", source) from None
     except FileNotFoundError:
-        raise ScenarioError("", "cannot read the scenario: no such file", source) from None
+        raise ScenarioError(
+            "",
+            "cannot read the scenario: no such file, nor a bundled scenario of that name (see leaderfollower list)",
+            source,
+        ) from None
     except OSError as error:
         reason = error.strerror or type(error).__name__
         raise ScenarioError("", f"cannot read the scenario: {_one_line(reason)}", source) from None
@@ -398,7 +409,7 @@ def _defaults(data: Mapping[str, Any], rho0: float) -> dict[str, Any]:
         return fields
     _check_keys(table, "defaults", DEFAULT_KEYS)
     fields.update(_robot_fields(table, "defaults"))
-    _build_robot(fields, "defaults", "defaults", "reference", InitialState(0.0, 0.0, 0.0), {})
+    _build_robot(fields, "defaults", "defaults", "reference", InitialState(0.0, 0.0, 0.0), {"offset": (0.0, 0.0)})
     return fields
 
 
@@ -410,18 +421,22 @@ def _robots(data: Mapping[str, Any], defaults: Mapping[str, Any]) -> tuple[Robot
         raise ScenarioError("robots", f"expected an array of tables [[robots]], got {_describe(items)}")
     robots = []
     for i, item in enumerate(items):
-        path = f"robots[{i}]"
-        table = _table(item, path, "a table (one [[robots]] entry)")
+        table = _table(item, f"robots[{i}]", "a table (one [[robots]] entry)")
+        path = robot_path(i, table.get("name"))
         _check_keys(table, path, ROBOT_KEYS, required=("name", "leader", "initial"))
+        if "offset" not in table:
+            raise ScenarioError(
+                f"{path}.offset",
+                "missing required key: [d_x, d_y] in the global frame, the follower's place being "
+                "(x_l - d_x, y_l - d_y) (see docs/model.md); [0, 0] puts it on its leader",
+            )
         name = _string(table["name"], f"{path}.name", "a robot name as a string")
         leader = _string(table["leader"], f"{path}.leader", "a robot name or 'reference'")
         initial_table = _table(table["initial"], f"{path}.initial", "a table { x, y, theta } (v, omega optional)")
         _check_keys(initial_table, f"{path}.initial", INITIAL_KEYS, required=("x", "y", "theta"))
         initial_values = {key: _number(value, f"{path}.initial.{key}") for key, value in initial_table.items()}
         initial = _make(InitialState, f"{path}.initial", **initial_values)
-        offset = {}
-        if "offset" in table:
-            offset["offset"] = _numbers(table["offset"], f"{path}.offset", 2)
+        offset = {"offset": _numbers(table["offset"], f"{path}.offset", 2)}
         own = _robot_fields(table, path)
         fields = dict(defaults)
         for key, value in own.items():
@@ -440,6 +455,7 @@ def _build(data: Any, base_dir: Path) -> Scenario:
     data = _table(data, "", "a table of scenario keys")
     _check_keys(data, "", TOP_KEYS, required=("name", "duration", "controller"))
     name = _string(data["name"], "name", "a scenario name as a string")
+    description = _string(data.get("description", ""), "description", "one line of text")
     duration = _number(data["duration"], "duration")
     controller = _string(data["controller"], "controller")
     output = _settings(data, "output", Output, OUTPUT_KEYS) or Output()
@@ -451,6 +467,7 @@ def _build(data: Any, base_dir: Path) -> Scenario:
     montecarlo = _settings(data, "montecarlo", MonteCarlo, MONTECARLO_KEYS)
     return Scenario(
         name=name,
+        description=description,
         duration=duration,
         controller=controller,
         reference=reference,

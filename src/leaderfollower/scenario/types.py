@@ -79,6 +79,11 @@ def _expression(field_name: str, text: str) -> Program:
         raise ScenarioError(field_name, str(error)) from None
 
 
+def robot_path(index: int, name: object = None) -> str:
+    """How errors name a robot: ``robots[3] (R4)``, or ``robots[3]`` when it has no usable name."""
+    return f"robots[{index}] ({name})" if isinstance(name, str) and name.strip() else f"robots[{index}]"
+
+
 def _set(obj: object, name: str, value: object) -> None:
     """Store a normalised value on a frozen dataclass during ``__post_init__``."""
     object.__setattr__(obj, name, value)
@@ -228,7 +233,7 @@ class Robot:
     name: str
     leader: str
     initial: InitialState
-    offset: Vector2 = (0.0, 0.0)
+    offset: Vector2  # d_x, d_y in the global frame: the leader stands at the follower's place + offset
     params: Params = field(default_factory=Params)
     gains: Gains = field(default_factory=Gains)
     estimate0: Vector3 = (0.0, 0.0, 0.0)
@@ -296,12 +301,18 @@ class Solver:
 
 @dataclass(frozen=True)
 class Output:
-    """Sampling of the results: every ``dt`` seconds from 0 to the duration."""
+    """Sampling of the results (every ``dt`` seconds from 0 to the duration), the ``|e|`` below
+    which a robot counts as settled, and the distance between two robots below which the command
+    line warns."""
 
     dt: float = 0.05
+    settle_tolerance: float = 1e-3
+    min_separation_warning: float = 0.2
 
     def __post_init__(self) -> None:
         _set(self, "dt", _positive("dt", self.dt))
+        _set(self, "settle_tolerance", _positive("settle_tolerance", self.settle_tolerance))
+        _set(self, "min_separation_warning", _non_negative("min_separation_warning", self.min_separation_warning))
 
 
 @dataclass(frozen=True)
@@ -333,10 +344,13 @@ class Scenario:
     output: Output = field(default_factory=Output)
     solver: Solver = field(default_factory=Solver)
     montecarlo: MonteCarlo | None = None
+    description: str = ""  # one line, shown by `leaderfollower list` and the report
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.strip():
             raise ScenarioError("name", f"expected a non-empty string, got {self.name!r}")
+        if not isinstance(self.description, str) or "\n" in self.description or len(self.description) > 200:
+            raise ScenarioError("description", "expected one line of text (at most 200 characters)")
         _set(self, "duration", _positive("duration", self.duration))
         if self.controller not in CONTROLLERS:
             raise ScenarioError("controller", f"expected one of {', '.join(CONTROLLERS)}, got {self.controller!r}")
@@ -358,12 +372,13 @@ class Scenario:
         seen: dict[str, int] = {}
         for i, robot in enumerate(robots):
             if robot.name in seen:
-                raise ScenarioError(f"robots[{i}].name", f"duplicate robot name '{robot.name}'")
+                raise ScenarioError(f"{robot_path(i, robot.name)}.name", f"duplicate robot name '{robot.name}'")
             seen[robot.name] = i
         try:
             tree = build_tree(self.names, [robot.leader for robot in robots])
         except GraphError as error:
-            raise ScenarioError(f"robots[{error.robot}].leader", str(error)) from None
+            where = robot_path(error.robot, robots[error.robot].name)
+            raise ScenarioError(f"{where}.leader", str(error)) from None
         _set(self, "tree", tree)
         if isinstance(self.reference, TableReference):
             if self.reference.t[0] > 0.0 or self.reference.t[-1] < self.duration:
@@ -384,7 +399,9 @@ class Scenario:
     def sample_times(self) -> np.ndarray:
         """The output times ``0, dt, 2 dt, ...`` up to the duration (included)."""
         count = int(math.floor(self.duration / self.output.dt + 1e-9))
-        times = np.arange(count + 1) * self.output.dt
+        # k dt rounded to 12 significant digits of the duration, so that t = 57.4 is stored as 57.4
+        # and not 57.400000000000006 (1148 * 0.05); the shift is below 1e-12 of the duration.
+        times = np.round(np.arange(count + 1) * self.output.dt, 12 - math.floor(math.log10(self.duration)))
         if self.duration - times[-1] > 1e-9 * self.duration:
             times = np.append(times, self.duration)
         return times

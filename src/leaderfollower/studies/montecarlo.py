@@ -24,7 +24,7 @@ from tqdm import tqdm
 from leaderfollower.core.closedloop import TAU, E, signals_along
 from leaderfollower.core.layout import THETA, X, Y
 from leaderfollower.engine.fleet import fleet_arrays, initial_state, state_layout
-from leaderfollower.engine.results import SETTLE_TOLERANCE, Result, outcome, write_json
+from leaderfollower.engine.results import Result, outcome, write_json
 from leaderfollower.engine.simulation import ENGINES, STATUS_NAMES, failure_message, simulate
 from leaderfollower.scenario.types import InitialState, MonteCarlo, Scenario
 
@@ -65,6 +65,11 @@ class Study:
     rows: tuple[dict[str, Any], ...]
     interrupted: bool = False
 
+    @property
+    def settle_tolerance(self) -> float:
+        """``|e|`` below which a robot counts as settled: the scenario's ``[output] settle_tolerance``."""
+        return self.scenario.output.settle_tolerance
+
     def column(self, name: str) -> np.ndarray:
         """One numeric column of the table, as an array."""
         return np.array([row[name] for row in self.rows], dtype=float)
@@ -80,7 +85,7 @@ class Study:
         """Per row: the run finished and every robot's final ``|e|`` is below the settle tolerance."""
         names = self.scenario.names
         return np.array([
-            row["status"] == "ok" and all(row[f"{n}_final_e"] < SETTLE_TOLERANCE for n in names)
+            row["status"] == "ok" and all(row[f"{n}_final_e"] < self.settle_tolerance for n in names)
             for row in self.rows
         ], dtype=bool)  # fmt: skip
 
@@ -105,7 +110,7 @@ class Study:
             "seed": self.spec.seed,
             "position_spread": self.spec.position_spread,
             "heading_spread": self.spec.heading_spread,
-            "settle_tolerance": SETTLE_TOLERANCE,
+            "settle_tolerance": self.settle_tolerance,
             "fraction_converged": float(self.converged().mean()) if self.rows else None,
             "status_counts": {s: statuses.count(s) for s in ("ok", "diverged", "failed")},
             "settle_time_percentiles": percentiles,
@@ -176,6 +181,7 @@ class _RunContext:
             theta_hat,
             fleet.params,
             status == "finished",
+            scenario.output.settle_tolerance,
         )
         values.update(x0=blocks[:, X], y0=blocks[:, Y], theta0=blocks[:, THETA])
         row: dict[str, Any] = {
@@ -198,15 +204,24 @@ def montecarlo(
     workers: int | None = None,
     progress: bool = False,
     on_run: Callable[[int, int], None] | None = None,
+    settle_tolerance: float | None = None,
 ) -> Study:
     """Simulate ``runs`` runs of ``scenario`` from random initial poses and tabulate their outcome.
 
     ``runs``/``seed`` override the scenario's ``[montecarlo]`` table (or its defaults). Runs are
     spread over ``workers`` threads (default: all cores; 1 runs them in the calling thread), each
-    run with its own adaptive steps. ``on_run(done, total)`` is called after each run. Ctrl-C
-    (KeyboardInterrupt) stops the study: the runs finished so far are returned, with
+    run with its own adaptive steps. ``settle_tolerance`` overrides ``[output] settle_tolerance``.
+    ``progress=True`` shows a progress bar on stderr; ``on_run(done, total)`` is called after each
+    run. Ctrl-C (KeyboardInterrupt) stops the study: the runs finished so far are returned, with
     ``interrupted=True``.
+
+    Returns a :class:`Study`: its ``rows`` (one dict per finished run, the columns of
+    ``runs.csv``), ``summary()`` (the content of ``summary.json``), ``converged()`` and
+    ``run_settle_time()`` per row.
     """
+    if settle_tolerance is not None:
+        output = dataclasses.replace(scenario.output, settle_tolerance=settle_tolerance)
+        scenario = dataclasses.replace(scenario, output=output)
     spec = scenario.montecarlo or MonteCarlo()
     spec = dataclasses.replace(spec, runs=spec.runs if runs is None else runs, seed=spec.seed if seed is None else seed)
     workers = min(workers or os.cpu_count() or 1, spec.runs)

@@ -155,8 +155,16 @@ def draw_reference_velocities(fig: MplFigure, result: Result) -> None:
 
 
 def draw_formation_errors(fig: MplFigure, result: Result) -> None:
-    """``|e_i(t)|`` per leader-follower pair, logarithmic."""
+    """``|e_i(t)|`` per leader-follower pair, logarithmic, with the settle tolerance drawn."""
     _per_robot(fig, result, result.error_norm, _pair_labels(result), r"$|e_i|$", log=True)
+    _settle_line(fig.axes[0], result.settle_tolerance)
+
+
+def _settle_line(ax, tolerance: float) -> None:
+    """The settle tolerance as a dashed horizontal line, labelled on the axes."""
+    ax.axhline(tolerance, color="0.35", linestyle="--", linewidth=0.9)
+    ax.annotate(f"settle tolerance {tolerance:g}", (0.995, tolerance), xycoords=("axes fraction", "data"),
+                ha="right", va="bottom", fontsize="x-small", color="0.35")  # fmt: skip
 
 
 def draw_velocity_errors(fig: MplFigure, result: Result) -> None:
@@ -447,7 +455,10 @@ def draw_settle_histogram(fig: MplFigure, study) -> None:
     never = int(np.isinf(settle).sum())
     ax.set_xlabel("settling time [s]")
     ax.set_ylabel("runs")
-    ax.set_title(f"{finite.size} runs settled, {never} never did", fontsize="small")
+    ax.set_title(
+        f"{finite.size} runs settled (every |e_i| below {study.settle_tolerance:g}), {never} never did",
+        fontsize="small",
+    )
     ax.grid(True, alpha=0.3)
 
 
@@ -482,6 +493,7 @@ def draw_slowest_runs(fig: MplFigure, slow: Mapping[int, Result]) -> None:
         for i, color in enumerate(_colors(data.shape[1])):
             ax.plot(result.t, data[:, i], color=color, linewidth=1.0, label=_pair_labels(result)[i])
         ax.set_yscale("log")
+        _settle_line(ax, result.settle_tolerance)
         ax.set_ylabel("|e_i|")
         ax.set_title(f"run {run}" + ("" if result.ok else f" ({result.status})"), fontsize="small")
         ax.grid(True, alpha=0.3)
