@@ -168,6 +168,61 @@ def command_list(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _dask_client(args: argparse.Namespace):
+    """A client of the cluster at ``--scheduler``, or of an in-process cluster of threads."""
+    from distributed import Client, LocalCluster  # noqa: PLC0415
+
+    if args.scheduler:
+        try:
+            return Client(args.scheduler, timeout="20s"), None
+        except (OSError, TimeoutError, ValueError) as error:
+            raise InputError(f"--scheduler: cannot reach {args.scheduler}: {error}") from None
+    threads = args.workers or os.cpu_count() or 1
+    cluster = LocalCluster(n_workers=1, threads_per_worker=threads, processes=False, dashboard_address=None)
+    return Client(cluster), cluster
+
+
+def command_sweep(args: argparse.Namespace) -> int:
+    from tqdm import tqdm  # noqa: PLC0415
+
+    from leaderfollower.studies.sweep import load_sweep, prepare, run_sweep, summarise  # noqa: PLC0415
+
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"--workers: expected a whole number >= 1, got {args.workers}")
+    sweep = load_sweep(args.sweep)
+    out = _output_dir(args.out)
+    prepare(sweep, out, args.chunk, args.resume, create=False)  # bad input is found before a cluster starts
+    client, cluster = _dask_client(args)
+    bar = tqdm(total=len(sweep.points) * sweep.runs, unit="run", disable=args.no_progress, dynamic_ncols=True)
+    try:
+        done = prepare(sweep, out, args.chunk, args.resume)
+        written, chunks = run_sweep(sweep, out, client, args.chunk, done, progress=bar.update)
+    except KeyboardInterrupt:
+        print(
+            f"leaderfollower: interrupted; the finished chunks are in {out}; --resume finishes the sweep",
+            file=sys.stderr,
+        )
+        return EXIT_INTERRUPTED
+    finally:
+        bar.close()
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    summary = summarise(sweep, out)
+    print(f"{len(sweep.points)} points x {sweep.runs} runs: {written} of {chunks} chunks run now; wrote {summary}")
+    return EXIT_OK
+
+
+def command_sweep_plot(args: argparse.Namespace) -> int:
+    from leaderfollower.studies.sweep import read_summary  # noqa: PLC0415
+    from leaderfollower.views.sweep import heat_map  # noqa: PLC0415
+
+    header, rows = read_summary(args.dir)
+    path = heat_map(header, rows, args.x, args.y, args.metric, args.out, title=args.dir.name)
+    print(f"wrote {path}")
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="leaderfollower",
@@ -225,6 +280,37 @@ def build_parser() -> argparse.ArgumentParser:
         "Any of these names can be given to run or montecarlo in place of a file.",
     )
     listing.set_defaults(handler=command_list)
+
+    sweep = commands.add_parser(
+        "sweep",
+        help="a grid of scenario settings, a Monte-Carlo study at each point, on Dask",
+        description="Run a sweep file: every point of its axes, [montecarlo] runs per point, as chunks on a Dask "
+        "cluster (in-process threads by default); each finished chunk is written at once to OUT/runs/ (Parquet).",
+    )
+    sweep.add_argument("sweep", type=Path, help="sweep file (TOML)")
+    sweep.add_argument("--out", type=Path, required=True, help="output folder (new, or the sweep's own with --resume)")
+    where = sweep.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers", type=int, default=None, help="threads of the in-process cluster (default: all cores)"
+    )
+    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="an existing Dask scheduler")
+    sweep.add_argument("--chunk", type=int, default=64, help="runs per task (default 64)")
+    sweep.add_argument("--resume", action="store_true", help="finish an interrupted sweep in --out")
+    sweep.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sweep.set_defaults(handler=command_sweep)
+
+    sweep_plot = commands.add_parser(
+        "sweep-plot",
+        help="a heat map of a sweep's summary over two axes",
+        description="Draw one column of DIR/summary.csv (fraction_converged, settle_p50, settle_p90, "
+        "never_settled, ...) over two axes of the sweep, averaged over any other axis.",
+    )
+    sweep_plot.add_argument("dir", type=Path, help="the sweep's output folder")
+    sweep_plot.add_argument("--x", required=True, help="axis on the horizontal")
+    sweep_plot.add_argument("--y", required=True, help="axis on the vertical")
+    sweep_plot.add_argument("--metric", default="settle_p90", help="column of summary.csv (default settle_p90)")
+    sweep_plot.add_argument("--out", type=Path, required=True, help="PNG file to write")
+    sweep_plot.set_defaults(handler=command_sweep_plot)
     return parser
 
 

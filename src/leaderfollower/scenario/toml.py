@@ -46,7 +46,7 @@ from leaderfollower.scenario.types import (
     robot_path,
 )
 
-__all__ = ["load_scenario", "scenario_from_dict", "with_overrides"]
+__all__ = ["load_scenario", "read_toml", "scenario_from_dict", "with_overrides"]
 
 T = TypeVar("T")
 
@@ -92,6 +92,13 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     list``) when no such file exists. A table reference's CSV file is looked up relative to the
     scenario file's folder.
     """
+    data, file = read_toml(path)
+    return scenario_from_dict(data, source=str(file), base_dir=file.parent)
+
+
+def read_toml(path: str | os.PathLike[str], what: str = "scenario") -> tuple[dict[str, Any], Path]:
+    """The parsed content of a TOML file and its path (a bundled scenario's when ``path`` names one
+    and no such file exists); any problem is one :class:`ScenarioError` naming the file."""
     source = os.fspath(path)
     file = Path(source)
     if not file.exists() and (bundled := bundled_path(source)) is not None:
@@ -99,27 +106,26 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     try:
         raw = file.read_bytes()
     except IsADirectoryError:
-        raise ScenarioError("", "cannot read the scenario: it is a directory", source) from None
+        raise ScenarioError("", f"cannot read the {what}: it is a directory", source) from None
     except FileNotFoundError:
         raise ScenarioError(
             "",
-            "cannot read the scenario: no such file, nor a bundled scenario of that name (see leaderfollower list)",
+            f"cannot read the {what}: no such file, nor a bundled scenario of that name (see leaderfollower list)",
             source,
         ) from None
     except OSError as error:
         reason = error.strerror or type(error).__name__
-        raise ScenarioError("", f"cannot read the scenario: {_one_line(reason)}", source) from None
+        raise ScenarioError("", f"cannot read the {what}: {_one_line(reason)}", source) from None
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as error:
-        raise ScenarioError("", f"cannot read the scenario: not UTF-8 text (byte {error.start})", source) from None
+        raise ScenarioError("", f"cannot read the {what}: not UTF-8 text (byte {error.start})", source) from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text), file
     except tomllib.TOMLDecodeError as error:
         raise ScenarioError("", f"invalid TOML: {_one_line(str(error))}", source) from None
     except RecursionError:
         raise ScenarioError("", "invalid TOML: values nested too deeply", source) from None
-    return scenario_from_dict(data, source=source, base_dir=file.parent)
 
 
 def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir: Path | None = None) -> Scenario:
