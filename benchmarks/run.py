@@ -7,6 +7,8 @@
    controller, with all cores against one.
 3. scaling in N: wall time of one vector-field evaluation per robot at N = 4 ... 1000, relative
    to N = 64.
+4. sweep overhead: a sweep on a local Dask cluster of two worker processes against the in-process
+   Monte-Carlo (two threads) of the same points and runs.
 """
 
 from __future__ import annotations
@@ -182,10 +184,60 @@ def scaling() -> None:
     print(f"   spread from N = 64 on: {flat:.2f}x   (target <= 1.3x)")
 
 
+SWEEP_TEXT = """base = "{base}"
+name = "bench"
+[axes]
+"defaults.gains.kd" = [10.0, 15.0]
+"excitation.p" = ["10*sin(0.5*t)", "20*sin(0.5*t)"]
+[montecarlo]
+runs = {runs}
+seed = 1
+position_spread = 3.0
+heading_spread = 3.14
+"""
+
+
+def sweep_overhead(runs: int) -> None:
+    import tempfile
+
+    from distributed import Client, LocalCluster
+
+    from leaderfollower.studies.sweep import load_sweep, prepare, run_sweep
+
+    print(f"4. sweep on a local Dask cluster (2 worker processes) vs in-process Monte-Carlo (2 threads), "
+          f"4 points x {runs} runs, dynamic, 30 s, rtol 1e-6")  # fmt: skip
+    with tempfile.TemporaryDirectory() as folder:
+        base = paper("paper-pe-dynamic", 1e-6, 1e-8)
+        text = (bundled_scenario("paper-pe-dynamic")).read_text()
+        text = text.replace("duration = 100.0", "duration = 30.0").replace("rtol = 1e-8", "rtol = 1e-6")
+        (Path(folder) / "base.toml").write_text(text)
+        (Path(folder) / "sweep.toml").write_text(SWEEP_TEXT.format(base="base.toml", runs=runs))
+        sweep = load_sweep(Path(folder) / "sweep.toml")
+        scenarios = [sweep.scenario(point) for point in range(len(sweep.points))]
+        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+            with Client(cluster) as client:
+                client.run(lambda: lf.simulate(base))  # every worker loads the compiled code once
+                montecarlo(scenarios[0], runs=2, workers=1)
+                best_sweep, best_local = np.inf, np.inf
+                for repeat in range(THROUGHPUT_REPEATS):  # interleaved, best of each
+                    out = Path(folder) / f"out{repeat}"
+                    start = time.perf_counter()
+                    run_sweep(sweep, out, client, 16, prepare(sweep, out, 16, False))
+                    best_sweep = min(best_sweep, time.perf_counter() - start)
+                    start = time.perf_counter()
+                    for scenario in scenarios:
+                        montecarlo(scenario, runs=runs, seed=sweep.spec.seed, workers=2)
+                    best_local = min(best_local, time.perf_counter() - start)
+    robot_seconds = len(scenarios) * runs * 4 * 30.0
+    print(f"   sweep on Dask    {robot_seconds / best_sweep:10.3g} robot-s/s  ({best_sweep:.2f} s)")
+    print(f"   in-process       {robot_seconds / best_local:10.3g} robot-s/s  ({best_local:.2f} s)")
+    print(f"   overhead of Dask {100 * (best_sweep / best_local - 1):+9.1f} %   (target < 10 %)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", type=int, default=200, help="runs per Monte-Carlo measurement")
-    parser.add_argument("--only", choices=("single", "throughput", "scaling"), default=None)
+    parser.add_argument("--only", choices=("single", "throughput", "scaling", "sweep"), default=None)
     args = parser.parse_args()
     if args.only in (None, "single"):
         single_run()
@@ -193,6 +245,8 @@ def main() -> None:
         throughput(args.runs)
     if args.only in (None, "scaling"):
         scaling()
+    if args.only in (None, "sweep"):
+        sweep_overhead(args.runs // 2)
 
 
 if __name__ == "__main__":
