@@ -48,6 +48,7 @@ def plain_fleet(scenario: Scenario, reference=pe_by_hand, excitation=p_by_hand) 
         F_threshold=scenario.excitation.F_threshold,
         reference=reference,
         excitation=excitation,
+        rho_mode=scenario.excitation.rho_mode,
     )
 
 

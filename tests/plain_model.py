@@ -44,6 +44,7 @@ class PlainFleet:
     F_threshold: float
     reference: Callable[[float], tuple[float, float, float, float]]  # t -> (v_r, w_r, v_r', w_r')
     excitation: Callable[[float], tuple[float, float]]  # t -> (p, p')
+    rho_mode: str = "leader"  # leader: F(eta_leader) | forwarded: F(eta_reference) | minimum: the smaller
 
 
 # ---------------------------------------------------------------------------
@@ -333,7 +334,10 @@ def _evaluate(t: float, y: np.ndarray, fleet: PlainFleet):
 
         # Formation errors (5) and weight dynamics (11)-(12).
         e = formation_errors(leader_pose, pose, fleet.offsets[i])
-        rho_dot = -weight_function_F(eta_leader, fleet.F_threshold) * rho
+        F_leader = weight_function_F(eta_leader, fleet.F_threshold)
+        F_reference = weight_function_F(eta_reference, fleet.F_threshold)
+        F_value = {"leader": F_leader, "forwarded": F_reference, "minimum": min(F_leader, F_reference)}[fleet.rho_mode]
+        rho_dot = -F_value * rho
 
         # Virtual controls (10).
         eta_star = virtual_controls(e, eta_leader, rho, p, kx, ky, ktheta)

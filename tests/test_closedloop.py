@@ -14,6 +14,7 @@ from leaderfollower.core.closedloop import (
     ETA_STAR,
     ETA_STAR_DOT,
     ETA_TILDE,
+    RHO_DOT,
     SIGNAL_COLUMNS,
     E,
     U,
@@ -23,6 +24,7 @@ from leaderfollower.engine.fleet import fleet_arrays, initial_state, state_layou
 from leaderfollower.scenario.types import VanishingReference
 
 CONTROLLERS = ("kinematic", "dynamic", "adaptive")
+RHO_MODES = ("leader", "forwarded", "minimum")
 
 
 def random_states(scenario, rng, count):
@@ -45,10 +47,12 @@ def compiled(scenario, t, y):
     return dy, signals
 
 
+@pytest.mark.parametrize("rho_mode", RHO_MODES)
 @pytest.mark.parametrize("controller", CONTROLLERS)
 @pytest.mark.parametrize("reference", ["pe", "vanishing"])
-def test_vector_field_agrees_with_plain_oracle_at_random_states(controller, reference):
+def test_vector_field_agrees_with_plain_oracle_at_random_states(controller, reference, rho_mode):
     scenario = random_tree_scenario(controller)
+    scenario = dataclasses.replace(scenario, excitation=dataclasses.replace(scenario.excitation, rho_mode=rho_mode))
     by_hand = pe_by_hand
     if reference == "vanishing":
         scenario = dataclasses.replace(scenario, reference=VanishingReference(a=50, b=100, v0=1, omega0=1))
@@ -69,10 +73,25 @@ def test_vector_field_agrees_with_plain_oracle_at_random_states(controller, refe
             (ETA_STAR_DOT, "eta_star_dot", 2),
             (ETA_TILDE, "eta_tilde", 2),
             (U, "u", 2),
+            (RHO_DOT, "rho_dot", None),
         ):
-            np.testing.assert_allclose(
-                signals[:, column : column + width], plain[key], rtol=1e-9, atol=1e-9, err_msg=key
-            )
+            mine = signals[:, column] if width is None else signals[:, column : column + width]
+            np.testing.assert_allclose(mine, plain[key], rtol=1e-9, atol=1e-9, err_msg=key)
+
+
+def test_the_rho_modes_drive_the_followers_weights_differently():
+    """At random states, F of the leaders' actual velocities differs from F of the reference's:
+    so the agreement above, for each mode, tells the modes apart."""
+    base = random_tree_scenario("dynamic")
+    followers = [i for i, robot in enumerate(base.robots) if robot.leader != "reference"]
+    rates = {}
+    for mode in RHO_MODES:
+        scenario = dataclasses.replace(base, excitation=dataclasses.replace(base.excitation, rho_mode=mode))
+        t, y = next(random_states(scenario, np.random.default_rng(5), 1))
+        rates[mode] = compiled(scenario, t, y)[1][followers, RHO_DOT]
+    assert not np.allclose(rates["leader"], rates["forwarded"])
+    # ρ̇ = -F ρ with ρ >= 0: the smaller F is the larger (less negative) ρ̇
+    np.testing.assert_array_equal(rates["minimum"], np.maximum(rates["leader"], rates["forwarded"]))
 
 
 def test_oracle_agreement_is_sensitive_to_a_wrong_parameter():

@@ -20,6 +20,11 @@ REFERENCE_SIZE = len(REFERENCE_FIELDS)
 KINEMATIC, DYNAMIC, ADAPTIVE = 0, 1, 2
 CONTROLLER_CODES = {"kinematic": KINEMATIC, "dynamic": DYNAMIC, "adaptive": ADAPTIVE}
 
+# What drives a robot's weight ρ in (11): ρ̇ = -F(η) ρ with η its leader's actual velocity (the
+# paper), the reference's velocity forwarded down the tree, or the smaller F of the two.
+RHO_LEADER, RHO_FORWARDED, RHO_MINIMUM = 0, 1, 2
+RHO_MODE_CODES = {"leader": RHO_LEADER, "forwarded": RHO_FORWARDED, "minimum": RHO_MINIMUM}
+
 ROBOT_FIELDS = {
     KINEMATIC: ("x", "y", "theta", "rho"),
     DYNAMIC: ("x", "y", "theta", "v", "omega", "rho"),

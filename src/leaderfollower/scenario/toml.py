@@ -65,7 +65,7 @@ TOP_KEYS = (
 )
 OUTPUT_KEYS = ("dt", "settle_tolerance", "min_separation_warning")
 SOLVER_KEYS = ("rtol", "atol", "engine", "divergence_bound", "max_steps")
-EXCITATION_KEYS = ("p", "rho0", "F_threshold")
+EXCITATION_KEYS = ("p", "rho0", "F_threshold", "rho_mode")
 MONTECARLO_KEYS = ("runs", "seed", "position_spread", "heading_spread")
 REFERENCE_KEYS = {
     "expression": ("v", "omega"),
@@ -271,6 +271,7 @@ _SETTING_READERS: dict[str, Callable[[Any, str], Any]] = {
     "solver.engine": _string,
     "solver.max_steps": _whole,
     "excitation.p": _expression_text,
+    "excitation.rho_mode": _string,
     "montecarlo.runs": _whole,
     "montecarlo.seed": _whole,
 }

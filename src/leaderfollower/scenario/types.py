@@ -17,7 +17,7 @@ from functools import cached_property
 import numpy as np
 
 from leaderfollower.core.graph import REFERENCE, FormationTree, GraphError, build_tree
-from leaderfollower.core.layout import CONTROLLER_CODES, REFERENCE_SIZE, STRIDE
+from leaderfollower.core.layout import CONTROLLER_CODES, REFERENCE_SIZE, RHO_MODE_CODES, STRIDE
 from leaderfollower.errors import ScenarioError
 from leaderfollower.signals.expressions import ExpressionError, Program, compile_expression
 from leaderfollower.signals.reference import evaluate_signals, signal_bank
@@ -264,16 +264,22 @@ class Robot:
 
 @dataclass(frozen=True)
 class Excitation:
-    """``p(t)`` of (10b) and the weight ρ of (11)-(12): ``rho0`` and the dead zone of F."""
+    """``p(t)`` of (10b) and the weight ρ of (11)-(12): ``rho0``, the dead zone of F, and what
+    drives ρ: ``leader`` (the paper: F of the leader's actual velocity), ``forwarded`` (F of the
+    reference's velocity, which every leader forwards to its followers) or ``minimum`` (the
+    smaller of the two)."""
 
     p: str = "20*sin(0.5*t)"
     rho0: float = 1.0
     F_threshold: float = 0.1
+    rho_mode: str = "leader"
 
     def __post_init__(self) -> None:
         _expression("p", self.p)
         _set(self, "rho0", _non_negative("rho0", self.rho0))
         _set(self, "F_threshold", _non_negative("F_threshold", self.F_threshold))
+        if self.rho_mode not in RHO_MODE_CODES:
+            raise ScenarioError("rho_mode", f"expected one of {', '.join(RHO_MODE_CODES)}, got {self.rho_mode!r}")
 
 
 @dataclass(frozen=True)
