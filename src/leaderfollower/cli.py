@@ -182,14 +182,15 @@ def _dask_client(args: argparse.Namespace):
     return Client(cluster), cluster
 
 
-def command_sweep(args: argparse.Namespace) -> int:
+def _run_sweep(sweep, args: argparse.Namespace) -> int | None:
+    """Run ``sweep`` into ``--out`` on the cluster the arguments name and summarise it; returns an
+    exit code to stop with (interrupted), or None when every chunk is on disk."""
     from tqdm import tqdm  # noqa: PLC0415
 
-    from leaderfollower.studies.sweep import load_sweep, prepare, run_sweep, summarise  # noqa: PLC0415
+    from leaderfollower.studies.sweep import prepare, run_sweep, summarise  # noqa: PLC0415
 
     if args.workers is not None and args.workers < 1:
         raise InputError(f"--workers: expected a whole number >= 1, got {args.workers}")
-    sweep = load_sweep(args.sweep)
     out = _output_dir(args.out)
     prepare(sweep, out, args.chunk, args.resume, create=False)  # bad input is found before a cluster starts
     client, cluster = _dask_client(args)
@@ -210,6 +211,28 @@ def command_sweep(args: argparse.Namespace) -> int:
             cluster.close()
     summary = summarise(sweep, out)
     print(f"{len(sweep.points)} points x {sweep.runs} runs: {written} of {chunks} chunks run now; wrote {summary}")
+    return None
+
+
+def command_sweep(args: argparse.Namespace) -> int:
+    from leaderfollower.studies.sweep import load_sweep  # noqa: PLC0415
+
+    stopped = _run_sweep(load_sweep(args.sweep), args)
+    return EXIT_OK if stopped is None else stopped
+
+
+def command_atlas(args: argparse.Namespace) -> int:
+    from leaderfollower.scenario.bundled import scenarios_dir  # noqa: PLC0415
+    from leaderfollower.studies.sweep import load_sweep, with_runs  # noqa: PLC0415
+    from leaderfollower.views.atlas import write_atlas  # noqa: PLC0415
+
+    sweep = load_sweep(scenarios_dir() / "sweeps" / "atlas.toml")
+    if args.runs is not None:
+        sweep = with_runs(sweep, args.runs)
+    stopped = _run_sweep(sweep, args)
+    if stopped is not None:
+        return stopped
+    print(f"wrote {write_atlas(sweep, args.out)}")
     return EXIT_OK
 
 
@@ -221,6 +244,43 @@ def command_sweep_plot(args: argparse.Namespace) -> int:
     path = heat_map(header, rows, args.x, args.y, args.metric, args.out, title=args.dir.name)
     print(f"wrote {path}")
     return EXIT_OK
+
+
+def command_stall_study(args: argparse.Namespace) -> int:
+    from leaderfollower.scenario.toml import load_scenario  # noqa: PLC0415
+    from leaderfollower.studies.stall import MODES, compare_laws, summary  # noqa: PLC0415
+    from leaderfollower.views.stall import stall_figures  # noqa: PLC0415
+
+    scenario = load_scenario(args.scenario)
+    if args.duration is not None:
+        if not args.duration > 0:
+            raise InputError(f"--duration: expected a positive number, got {args.duration}")
+        scenario = dataclasses.replace(scenario, duration=args.duration)
+    spec = _study_spec(scenario, args)
+    out = _output_dir(args.out)
+    outcomes = compare_laws(scenario, spec, MODES, args.workers)
+    followers = [i for i, robot in enumerate(scenario.robots) if robot.leader != "reference"]
+    found = summary(outcomes, scenario.names, followers)
+    out.mkdir(parents=True, exist_ok=True)
+    stall_figures(outcomes, scenario.names, out)
+    write_json(out / "stall.json", {"scenario": scenario.name, "runs": spec.runs, "seed": spec.seed,
+                                    "duration": scenario.duration, "laws": found})  # fmt: skip
+    for mode, law in found.items():
+        print(f"{mode:9s}  every |e_i| < 1e-2 in {100 * law['fraction_all_below_1e-2']:5.1f}% of the runs; "
+              f"worst follower {law['worst_follower_final_e']:.3g} (run {law['worst_run']})")  # fmt: skip
+    return EXIT_OK
+
+
+def _sweep_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, required=True, help="output folder (new, or the sweep's own with --resume)")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers", type=int, default=None, help="threads of the in-process cluster (default: all cores)"
+    )
+    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="an existing Dask scheduler")
+    parser.add_argument("--chunk", type=int, default=64, help="runs per task (default 64)")
+    parser.add_argument("--resume", action="store_true", help="finish an interrupted sweep in --out")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -281,6 +341,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     listing.set_defaults(handler=command_list)
 
+    stall = commands.add_parser(
+        "stall-study",
+        help="the follower stall: the same runs under every law of the weight ρ",
+        description="Run the scenario's [montecarlo] initial conditions under rho_mode = leader, forwarded and "
+        "minimum; write stall.json (final errors, end slopes, fraction below 1e-2, ρ) and three figures.",
+    )
+    stall.add_argument("scenario", type=Path, help="scenario file (TOML) or a bundled scenario's name")
+    stall.add_argument("--runs", type=int, default=None, help="override [montecarlo] runs")
+    stall.add_argument("--seed", type=int, default=None, help="override [montecarlo] seed")
+    stall.add_argument("--duration", type=float, default=None, help="override the scenario's duration (s)")
+    stall.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
+    stall.add_argument("--out", type=Path, required=True, help="output folder")
+    stall.set_defaults(handler=command_stall_study)
+
     sweep = commands.add_parser(
         "sweep",
         help="a grid of scenario settings, a Monte-Carlo study at each point, on Dask",
@@ -288,16 +362,18 @@ def build_parser() -> argparse.ArgumentParser:
         "cluster (in-process threads by default); each finished chunk is written at once to OUT/runs/ (Parquet).",
     )
     sweep.add_argument("sweep", type=Path, help="sweep file (TOML)")
-    sweep.add_argument("--out", type=Path, required=True, help="output folder (new, or the sweep's own with --resume)")
-    where = sweep.add_mutually_exclusive_group()
-    where.add_argument(
-        "--workers", type=int, default=None, help="threads of the in-process cluster (default: all cores)"
-    )
-    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="an existing Dask scheduler")
-    sweep.add_argument("--chunk", type=int, default=64, help="runs per task (default 64)")
-    sweep.add_argument("--resume", action="store_true", help="finish an interrupted sweep in --out")
-    sweep.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _sweep_arguments(sweep)
     sweep.set_defaults(handler=command_sweep)
+
+    atlas = commands.add_parser(
+        "atlas",
+        help="the stability atlas: every reference class x law of rho x controller, by Monte-Carlo",
+        description="Run the bundled atlas sweep (PE, vanishing and set-point references; rho_mode leader and "
+        "forwarded; dynamic and adaptive controllers) and write OUT/atlas.html.",
+    )
+    atlas.add_argument("--runs", type=int, default=None, help="runs per cell (default 200)")
+    _sweep_arguments(atlas)
+    atlas.set_defaults(handler=command_atlas)
 
     sweep_plot = commands.add_parser(
         "sweep-plot",

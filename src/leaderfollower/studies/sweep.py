@@ -397,7 +397,7 @@ def run_sweep(
         rows = future.result()
         for row in rows:
             row["point"], row["seed"] = point, sweep.spec.seed
-            row.update(zip(sweep.axes, sweep.points[point], strict=True))
+            row.update(zip(sweep.axes, map(axis_cell, sweep.points[point]), strict=True))
         write_part(out, chunk_id, rows, columns[point])
         written.add(future.key)
         future.release()
@@ -443,7 +443,7 @@ def summarise(sweep: Sweep, out: Path) -> Path:
         study = Study(scenario, sweep.spec, study_columns(scenario), tuple(_float_cells(rows)))
         summary = study.summary()
         lines.append([
-            point, *sweep.points[point], len(rows), summary["fraction_converged"],
+            point, *map(axis_cell, sweep.points[point]), len(rows), summary["fraction_converged"],
             summary["settle_time_percentiles"]["p50"], summary["settle_time_percentiles"]["p90"],
             summary["runs_never_settled"], summary["worst_run"],
         ])  # fmt: skip
@@ -455,6 +455,22 @@ def summarise(sweep: Sweep, out: Path) -> Path:
         writer.writerows([["" if cell is None else _cell(cell) for cell in line] for line in lines])
     os.replace(temporary, path)
     return path
+
+
+def axis_cell(value: Any) -> Any:
+    """An axis value as a dataset cell: numbers and strings as they are, a table (a whole
+    ``reference``, say) as its JSON text."""
+    return json.dumps(value, sort_keys=True) if isinstance(value, (dict, list)) else value
+
+
+def with_runs(sweep: Sweep, runs: int) -> Sweep:
+    """The same sweep with ``runs`` runs per point (its digest changes with it)."""
+    try:
+        spec = dataclasses.replace(sweep.spec, runs=runs)
+    except ScenarioError as error:
+        raise InputError(f"--runs: {error.message}") from None
+    digest = hashlib.sha256(f"{sweep.digest}:runs={runs}".encode()).hexdigest()
+    return dataclasses.replace(sweep, spec=spec, digest=digest)
 
 
 def _float_cells(rows: Iterable[dict[str, Any]]) -> Iterable[dict[str, Any]]:
