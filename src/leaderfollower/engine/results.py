@@ -21,6 +21,8 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from leaderfollower.engine.outputs import atomic_write
+
 SETTLE_TOLERANCE = 1e-3
 """``|e|`` below which a robot counts as settled (and a run as converged)."""
 
@@ -88,13 +90,14 @@ class Result:
         final = -1
         adaptive = self.controller == "adaptive"
         values = self.outcome()
+        final_eta_tilde = np.linalg.norm(self.eta_tilde[final], axis=-1)  # (N,), once: O(N·T) in all
         robots = []
         for i, name in enumerate(self.names.tolist()):
             robots.append({
                 "name": name,
                 "leader": str(self.leaders[i]),
                 "final_e": _number(values["final_e"][i]),
-                "final_eta_tilde": _number(self.velocity_error_norm[final, i]),
+                "final_eta_tilde": _number(final_eta_tilde[i]),
                 "final_theta_tilde": _number(values["final_theta_tilde"][i]) if adaptive else None,
                 "peak_tau": _number(values["peak_tau"][i]),
                 "settle_time": _number(values["settle_time"][i]),
@@ -123,11 +126,7 @@ class Result:
         arrays = {name: getattr(self, name) for name in ARRAYS}
         arrays["names"] = np.asarray(self.names, dtype=str)
         arrays["leaders"] = np.asarray(self.leaders, dtype=str)
-        partial = path.with_name(path.name + ".partial")
-        with open(partial, "wb") as stream:
-            np.savez(stream, meta=np.asarray(json.dumps(meta)), **arrays)
-        os.replace(partial, path)
-        return path
+        return atomic_write(path, lambda stream: np.savez(stream, meta=np.asarray(json.dumps(meta)), **arrays))
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Result:
@@ -199,8 +198,4 @@ def _number(value: float) -> float | None:
 
 def write_json(path: str | os.PathLike[str], data: Any) -> Path:
     """Write ``data`` as indented JSON; the file appears complete or not at all."""
-    path = Path(path)
-    partial = path.with_name(path.name + ".partial")
-    partial.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8")
-    os.replace(partial, path)
-    return path
+    return atomic_write(path, (json.dumps(data, indent=2, allow_nan=False) + "\n").encode("utf-8"))

@@ -70,6 +70,8 @@ def integrate_compiled(fleet: FleetArrays, y0: np.ndarray, times: np.ndarray, so
         states,
     )
     wall = time.perf_counter() - start
+    if count == 0:  # stopped within the first step: the initial state is still the sample at times[0]
+        states[0], count = y0, 1
     return Trajectory(times[:count], states[:count], status, t_stop, bad, nfev, accepted, rejected, wall)
 
 
@@ -101,7 +103,8 @@ def integrate_scipy(fleet: FleetArrays, y0: np.ndarray, times: np.ndarray, setti
             status, bad = dop853.DIVERGED, int(past[0])
             break
     wall = time.perf_counter() - start
-    states = np.concatenate(samples) if samples else np.empty((0, y0.size))
+    states = np.concatenate(samples) if samples else y0[None, :].copy()  # at least the initial sample
+    taken = max(taken, 1)
     # nfev counts f(t0) and the initial-step probe, 12 per attempted step, 3 per dense output.
     attempts = (solver.nfev - 2 - 3 * dense_evaluations) // 12
     return Trajectory(

@@ -10,13 +10,15 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import math
 import os
+import signal
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 from tqdm import tqdm
@@ -24,6 +26,7 @@ from tqdm import tqdm
 from leaderfollower.core.closedloop import TAU, E, signals_along
 from leaderfollower.core.layout import THETA, X, Y
 from leaderfollower.engine.fleet import fleet_arrays, initial_state, state_layout
+from leaderfollower.engine.outputs import StreamedFile, atomic_write, deferred_signals
 from leaderfollower.engine.results import SETTLE_TOLERANCE, Result, outcome, write_json
 from leaderfollower.engine.simulation import ENGINES, STATUS_NAMES, failure_message, simulate
 from leaderfollower.scenario.types import InitialState, MonteCarlo, Scenario
@@ -64,6 +67,7 @@ class Study:
     columns: tuple[str, ...]
     rows: tuple[dict[str, Any], ...]
     interrupted: bool = False
+    stop_signal: int = 0
 
     def column(self, name: str) -> np.ndarray:
         """One numeric column of the table, as an array."""
@@ -117,15 +121,17 @@ class Study:
 
     def write_csv(self, path: str | os.PathLike[str]) -> Path:
         """Write the table; floats in full precision (``repr``), so a row reproduces its run."""
-        path = Path(path)
-        partial = path.with_name(path.name + ".partial")
-        with open(partial, "w", newline="", encoding="utf-8") as stream:
-            writer = csv.writer(stream)
+
+        def write(stream: BinaryIO) -> None:
+            text = io.TextIOWrapper(stream, encoding="utf-8", newline="")
+            writer = csv.writer(text)
             writer.writerow(self.columns)
             for row in self.rows:
                 writer.writerow([_cell(row[c]) for c in self.columns])
-        os.replace(partial, path)
-        return path
+            text.flush()
+            text.detach()
+
+        return atomic_write(path, write)
 
 
 def _cell(value: Any) -> str:
@@ -198,66 +204,156 @@ def montecarlo(
     workers: int | None = None,
     progress: bool = False,
     on_run: Callable[[int, int], None] | None = None,
+    on_row: Callable[[dict[str, Any]], bool | None] | None = None,
+    stop_signals: tuple[int, ...] = (signal.SIGINT,),
 ) -> Study:
     """Simulate ``runs`` runs of ``scenario`` from random initial poses and tabulate their outcome.
 
     ``runs``/``seed`` override the scenario's ``[montecarlo]`` table (or its defaults). Runs are
     spread over ``workers`` threads (default: all cores; 1 runs them in the calling thread), each
-    run with its own adaptive steps. ``on_run(done, total)`` is called after each run. Ctrl-C
-    (KeyboardInterrupt) stops the study: the runs finished so far are returned, with
-    ``interrupted=True``.
+    run with its own adaptive steps, submitted a few per thread at a time so that memory does not
+    grow with ``runs``. ``on_run(done, total)`` is called after each run, ``on_row(row)`` with each
+    finished row (in the calling thread; returning False stops the study, e.g. a full disk).
+    Ctrl-C (and any of ``stop_signals``, pressed any number of times) stops the study: the runs
+    under way finish, and every finished run is returned, with ``interrupted=True`` and
+    ``stop_signal`` the signal's number.
     """
     spec = scenario.montecarlo or MonteCarlo()
     spec = dataclasses.replace(spec, runs=spec.runs if runs is None else runs, seed=spec.seed if seed is None else seed)
     workers = min(workers or os.cpu_count() or 1, spec.runs)
     rows: dict[int, dict[str, Any]] = {}
-    interrupted = False
+    stopped = False
     bar = tqdm(total=spec.runs, unit="run", disable=not progress, smoothing=0.1, dynamic_ncols=True)
 
-    def record(row: dict[str, Any]) -> None:
+    def record(row: dict[str, Any]) -> bool:
+        """Keep a finished row; False when the study must stop."""
         rows[row["run"]] = row
         bar.update(1)
+        keep_going = True
+        if on_row is not None and on_row(row) is False:
+            keep_going = False
         if on_run is not None:
             on_run(len(rows), spec.runs)
+        return keep_going
 
-    try:
-        context = _RunContext(scenario, spec)
-        if workers == 1:
-            for run in range(spec.runs):
-                record(context.row(run))
-        else:
-            interrupted = _run_in_threads(context, workers, record)
-    except KeyboardInterrupt:
-        interrupted = True
-    finally:
-        bar.close()
+    with deferred_signals(stop_signals, deliver=False) as received:
+        try:
+            context = _RunContext(scenario, spec)
+            if workers == 1:
+                for run in range(spec.runs):
+                    if received or not record(context.row(run)):
+                        stopped = True
+                        break
+            else:
+                stopped = _run_in_threads(context, workers, record, received)
+        except KeyboardInterrupt:
+            stopped = True
+        finally:
+            bar.close()
     ordered = tuple(rows[k] for k in sorted(rows))
-    return Study(scenario=scenario, spec=spec, columns=study_columns(scenario), rows=ordered, interrupted=interrupted)
+    return Study(
+        scenario=scenario,
+        spec=spec,
+        columns=study_columns(scenario),
+        rows=ordered,
+        interrupted=stopped or bool(received),
+        stop_signal=received[0] if received else 0,
+    )
 
 
-def _run_in_threads(context: _RunContext, workers: int, record: Callable[[dict[str, Any]], None]) -> bool:
-    """Run the study over threads (the compiled engine releases the GIL); returns whether it was
-    interrupted. Runs under way when Ctrl-C arrives finish (a run takes milliseconds) and are kept."""
-    pool = ThreadPoolExecutor(max_workers=workers)
-    futures = [pool.submit(context.row, run) for run in range(context.spec.runs)]
-    recorded: set[int] = set()
-    interrupted = False
-    try:
-        for future in as_completed(futures):
-            recorded.add(id(future))
-            record(future.result())
-    except KeyboardInterrupt:
-        interrupted = True
-        for future in futures:
+RUNS_PER_WORKER = 4
+"""Runs submitted ahead per thread: enough to keep every thread busy, few enough to keep memory flat."""
+
+
+def _run_in_threads(
+    context: _RunContext, workers: int, record: Callable[[dict[str, Any]], bool], received: list[int]
+) -> bool:
+    """Run the study over threads (the compiled engine releases the GIL), a bounded window of
+    runs in flight; returns whether it stopped early. When it stops (a signal in ``received``, a
+    KeyboardInterrupt, ``record`` returning False), runs not started are cancelled and those under
+    way finish and are kept."""
+    total = context.spec.runs
+    window = workers * RUNS_PER_WORKER
+    pending: set[Future] = set()
+    submitted = 0
+    stopped = False
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        try:
+            while (submitted < total or pending) and not stopped:
+                while submitted < total and len(pending) < window:
+                    pending.add(pool.submit(context.row, submitted))
+                    submitted += 1
+                done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                for future in done:
+                    pending.discard(future)
+                    if not record(future.result()):
+                        stopped = True
+                stopped = stopped or bool(received)
+        except KeyboardInterrupt:  # raised by on_run: its row is kept, the study stops
+            stopped = True
+        for future in pending:
             future.cancel()
-        pool.shutdown(wait=True)
-        for future in futures:
-            if id(future) not in recorded and not future.cancelled():
-                recorded.add(id(future))
-                record(future.result())
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
-    return interrupted
+        for future in pending:
+            if not future.cancelled():
+                try:
+                    record(future.result())
+                except KeyboardInterrupt:
+                    pass
+    return stopped or submitted < total
+
+
+class RowStream:
+    """The study's table written as its rows finish: ``runs.csv`` in run order, streamed into a
+    temporary file (memory bounded by the runs in flight), published whole by :meth:`commit`.
+    When the disk fills, the rows written before stay and :attr:`full` is set."""
+
+    def __init__(self, path: str | os.PathLike[str], columns: tuple[str, ...]) -> None:
+        self.columns = columns
+        self.file = StreamedFile(path)
+        self.waiting: dict[int, dict[str, Any]] = {}
+        self.next_run = 0
+        self.written = 0
+        self.full = False
+        self._append([self.columns])
+
+    def _append(self, lines: list) -> bool:
+        text = io.StringIO()
+        writer = csv.writer(text)
+        writer.writerows(lines)
+        if not self.file.append(text.getvalue().encode("utf-8")):
+            self.full = True
+        return not self.full
+
+    def _line(self, row: dict[str, Any]) -> list[str]:
+        return [_cell(row[c]) for c in self.columns]
+
+    def add(self, row: dict[str, Any]) -> bool:
+        """Take one finished row; rows are written once every earlier run is in. False when the
+        disk is full."""
+        if self.full:
+            return False
+        self.waiting[row["run"]] = row
+        ready = []
+        while self.next_run in self.waiting:
+            ready.append(self._line(self.waiting.pop(self.next_run)))
+            self.next_run += 1
+        if ready and self._append(ready):
+            self.written += len(ready)
+        return not self.full
+
+    def commit(self) -> Path:
+        """Write the rows still waiting (runs after a gap left by an interruption), in run order,
+        and publish the file."""
+        if self.waiting and not self.full:
+            ready = [self._line(self.waiting[k]) for k in sorted(self.waiting)]
+            if self._append(ready):
+                self.written += len(ready)
+            self.waiting.clear()
+        return self.file.commit()
+
+    def close(self) -> None:
+        """Drop the temporary file if it was not published."""
+        self.file.close()
 
 
 def write_study(study: Study, out: Path) -> list[Path]:

@@ -22,6 +22,7 @@ from matplotlib.collections import PolyCollection
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure as MplFigure
 
+from leaderfollower.engine.outputs import atomic_write
 from leaderfollower.engine.results import Result
 
 LOG_FLOOR = 1e-16
@@ -273,9 +274,7 @@ def _save(draw: Draw, result: Result, path: Path, figsize: tuple[float, float], 
         draw(fig, result)
         if title:
             fig.suptitle(title, fontsize="medium")
-        partial = path.with_name(path.name + ".partial.png")
-        fig.savefig(partial, dpi=DPI, format="png")
-        partial.replace(path)
+        atomic_write(path, lambda stream: fig.savefig(stream, dpi=DPI, format="png"))
     finally:
         fig.clear()
 

@@ -10,13 +10,13 @@ from __future__ import annotations
 import html
 import math
 import os
-import tempfile
 import unicodedata
 from collections.abc import Mapping, Sequence
 from pathlib import Path, PurePosixPath
 from typing import Any
 from urllib.parse import quote
 
+from leaderfollower.engine.outputs import atomic_write
 from leaderfollower.views.plots import Figure
 
 DEFAULT_TITLE = "leaderfollower: reproduction of Maghenem, Loría & Panteley"
@@ -209,14 +209,4 @@ def write_index(
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     text = render_index(outdir, figures, summaries, title)
-    target = outdir / "index.html"
-    fd, temp = tempfile.mkstemp(dir=outdir, prefix=".index-", suffix=".html.partial")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as stream:
-            stream.write(text)
-        os.chmod(temp, 0o644)  # mkstemp makes it private; the page is meant to be read
-        os.replace(temp, target)
-    except BaseException:
-        Path(temp).unlink(missing_ok=True)
-        raise
-    return target
+    return atomic_write(outdir / "index.html", text.encode("utf-8"))
