@@ -1,8 +1,11 @@
 """The ``leaderfollower`` command: run a scenario, reproduce the paper, run a Monte-Carlo study.
 
 Exit codes: 0 success; 2 bad input (unreadable file, schema or value error, an --out that cannot be
-written: one line on stderr and nothing written); 3 numerical failure (divergence, step-size
-underflow or [solver] max_steps reached: what was computed is written); 130 interrupted.
+written, is locked by another command, holds other results without --force, or a full disk: one
+line on stderr and nothing written); 3 numerical failure (divergence, step-size underflow or
+[solver] max_steps reached: what was computed is written); 4 internal error (one line on stderr
+and the traceback in a log file it names); 130 interrupted (Ctrl-C); 143 terminated (SIGTERM,
+handled like Ctrl-C).
 """
 
 from __future__ import annotations
@@ -10,15 +13,29 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import signal
 import sys
+import tempfile
+import traceback
 from collections.abc import Sequence
 from pathlib import Path
 
+from leaderfollower.engine.outputs import OutputError, OutputFolder, deferred_signals, describe_write_error
 from leaderfollower.engine.results import Result, write_json
 from leaderfollower.errors import EXIT_BAD_INPUT, EXIT_NUMERICAL_FAILURE, EXIT_OK, InputError, ScenarioError, one_line
 from leaderfollower.scenario.types import ENGINES, MonteCarlo, Scenario
 
 EXIT_INTERRUPTED = 130
+EXIT_INTERNAL_ERROR = 4
+EXIT_TERMINATED = 143
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where Ctrl-C would be: the command stops the same way, exit code 143."""
+
+
+def _terminate(number: int, frame: object) -> None:
+    raise Terminated
 
 
 def _output_dir(path: Path) -> Path:
@@ -33,20 +50,21 @@ def _output_dir(path: Path) -> Path:
     return path
 
 
-def write_run(result: Result, out: Path) -> list:
-    """Write what ``leaderfollower run`` writes for one result into ``out``: npz, summary, figures."""
+def write_run(result: Result, out: Path, summary: dict | None = None) -> list:
+    """Write what ``leaderfollower run`` writes for one result into ``out``: npz, summary, figures
+    (``summary``: the result's summary when already computed)."""
     from leaderfollower.views.plots import run_figures  # noqa: PLC0415 (Matplotlib only when figures are drawn)
 
     out.mkdir(parents=True, exist_ok=True)
     result.save(out / "results.npz")
-    write_json(out / "summary.json", result.summary())
+    write_json(out / "summary.json", result.summary() if summary is None else summary)
     return run_figures(result, out)
 
 
-def _report(result: Result) -> None:
+def _report(result: Result, summary: dict | None = None) -> None:
     from leaderfollower.views.report import format_summary_table  # noqa: PLC0415
 
-    print(format_summary_table(result.summary()))
+    print(format_summary_table(result.summary() if summary is None else summary))
     if not result.ok:
         print(f"leaderfollower: {result.scenario_name}: {result.message}", file=sys.stderr)
 
@@ -62,9 +80,11 @@ def command_run(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     out = _output_dir(args.out)
-    result = _simulate(scenario, args.engine)
-    write_run(result, out)
-    _report(result)
+    with OutputFolder(out, "run", args.force):
+        result = _simulate(scenario, args.engine)
+        summary = result.summary()
+        write_run(result, out, summary)
+    _report(result, summary)
     return EXIT_OK if result.ok else EXIT_NUMERICAL_FAILURE
 
 
@@ -77,15 +97,18 @@ def command_reproduce(args: argparse.Namespace) -> int:
     out = _output_dir(args.out)
     scenarios = [load_scenario(path) for path in bundled_scenarios()]
     results: dict[str, Result] = {}
+    summaries: dict[str, dict] = {}
     run_pages: list[Figure] = []
-    for scenario in scenarios:
-        print(f"== {scenario.name}", flush=True)
-        result = _simulate(scenario, args.engine)
-        results[scenario.name] = result
-        run_pages += [figure.in_folder(scenario.name) for figure in write_run(result, out / scenario.name)]
-        _report(result)
-    figures = paper_figures(results, out) + run_pages
-    index = write_index(out, figures, {name: result.summary() for name, result in results.items()})
+    with OutputFolder(out, "reproduce", args.force):
+        for scenario in scenarios:
+            print(f"== {scenario.name}", flush=True)
+            result = _simulate(scenario, args.engine)
+            results[scenario.name] = result
+            summaries[scenario.name] = summary = result.summary()
+            run_pages += [figure.in_folder(scenario.name) for figure in write_run(result, out / scenario.name, summary)]
+            _report(result, summary)
+        figures = paper_figures(results, out) + run_pages
+        index = write_index(out, figures, summaries)
     print(f"wrote {index}")
     failed = [name for name, result in results.items() if not result.ok]
     return EXIT_NUMERICAL_FAILURE if failed else EXIT_OK
@@ -106,16 +129,37 @@ def _study_spec(scenario: Scenario, args: argparse.Namespace) -> MonteCarlo:
 
 def command_montecarlo(args: argparse.Namespace) -> int:
     from leaderfollower.scenario.toml import load_scenario  # noqa: PLC0415
-    from leaderfollower.studies.montecarlo import montecarlo, slowest_results, write_study  # noqa: PLC0415
+    from leaderfollower.studies.montecarlo import RowStream, montecarlo, slowest_results, study_columns  # noqa: PLC0415
     from leaderfollower.views.plots import montecarlo_figures  # noqa: PLC0415
 
     scenario = load_scenario(args.scenario)
     spec = _study_spec(scenario, args)
     out = _output_dir(args.out)
-    study = montecarlo(scenario, spec.runs, spec.seed, args.workers, progress=not args.no_progress)
-    write_study(study, out)
-    montecarlo_figures(study, slowest_results(study), out)
-    summary = study.summary()
+    with OutputFolder(out, "montecarlo", args.force) as folder:
+        table = RowStream(out / "runs.csv", study_columns(scenario))
+        try:
+            study = montecarlo(
+                scenario,
+                spec.runs,
+                spec.seed,
+                args.workers,
+                progress=not args.no_progress,
+                on_row=table.add,
+                stop_signals=(signal.SIGINT, signal.SIGTERM),
+            )
+            with deferred_signals():  # the rows and their summary are written whatever is pressed
+                folder.keep_on_error = True  # from here on, the rows written stay
+                table.commit()
+                if table.full:
+                    raise OutputError(
+                        f"cannot write the output: the disk is full; {out / 'runs.csv'} keeps the "
+                        f"{table.written} runs written before it filled"
+                    )
+                summary = study.summary()
+                write_json(out / "summary.json", summary)
+        finally:
+            table.close()
+        montecarlo_figures(study, slowest_results(study), out)
     print(
         f"{summary['runs']} of {spec.runs} runs, {100 * (summary['fraction_converged'] or 0):.1f}% converged "
         f"(final |e| < {summary['settle_tolerance']:g} for every robot); worst run: {summary['worst_run']}; "
@@ -123,15 +167,19 @@ def command_montecarlo(args: argparse.Namespace) -> int:
     )
     if study.interrupted:
         print("leaderfollower: interrupted; wrote the runs finished so far", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return EXIT_TERMINATED if study.stop_signal == signal.SIGTERM else EXIT_INTERRUPTED
     return EXIT_OK
+
+
+FORCE_HELP = "replace the results of a previous command in --out (exactly the files it wrote)"
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="leaderfollower",
         description="Leader-follower formation control of nonholonomic robots (Maghenem, Loría, Panteley).",
-        epilog="Exit codes: 0 success, 2 bad input, 3 numerical failure, 130 interrupted.",
+        epilog="Exit codes: 0 success, 2 bad input, 3 numerical failure, 4 internal error, 130 interrupted, "
+        "143 terminated.",
     )
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     engine = {"choices": ENGINES, "default": None, "help": "override [solver] engine"}
@@ -143,6 +191,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("scenario", type=Path, help="scenario file (TOML)")
     run.add_argument("--out", type=Path, required=True, help="output folder")
+    run.add_argument("--force", action="store_true", help=FORCE_HELP)
     run.add_argument("--engine", **engine)
     run.set_defaults(handler=command_run)
 
@@ -153,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
         "Figures 1-7 of the paper and OUT/index.html.",
     )
     reproduce.add_argument("--out", type=Path, required=True, help="output folder")
+    reproduce.add_argument("--force", action="store_true", help=FORCE_HELP)
     reproduce.add_argument("--engine", **engine)
     reproduce.set_defaults(handler=command_reproduce)
 
@@ -167,6 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
     montecarlo.add_argument("--seed", type=int, default=None, help="override [montecarlo] seed")
     montecarlo.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
     montecarlo.add_argument("--out", type=Path, required=True, help="output folder")
+    montecarlo.add_argument("--force", action="store_true", help=FORCE_HELP)
     montecarlo.add_argument("--no-progress", action="store_true", help="no progress bar")
     montecarlo.set_defaults(handler=command_montecarlo)
     return parser
@@ -175,17 +226,46 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``leaderfollower`` command; returns the exit code."""
     args = build_parser().parse_args(argv)
+    previous = signal.signal(signal.SIGTERM, _terminate) if _in_main_thread() else None
     try:
         return args.handler(args)
     except InputError as error:
         print(f"leaderfollower: error: {one_line(str(error))}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except OSError as error:  # the output could not be written (disk full, permissions, ...)
-        print(f"leaderfollower: error: cannot write the output: {one_line(str(error))}", file=sys.stderr)
+        print(f"leaderfollower: error: {describe_write_error(error)}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except Terminated:
+        print("leaderfollower: terminated", file=sys.stderr)
+        return EXIT_TERMINATED
     except KeyboardInterrupt:
         print("leaderfollower: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except Exception as error:  # noqa: BLE001 (the last resort: no traceback ever reaches a user)
+        return _internal_error(error)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _in_main_thread() -> bool:
+    import threading  # noqa: PLC0415
+
+    return threading.current_thread() is threading.main_thread()
+
+
+def _internal_error(error: BaseException) -> int:
+    """An unexpected exception: one line on stderr, the traceback in a log file it names (exit 4)."""
+    what = one_line(f"{type(error).__name__}: {error}")[:200]
+    try:
+        fd, log = tempfile.mkstemp(prefix="leaderfollower-error-", suffix=".log")
+        with os.fdopen(fd, "w", encoding="utf-8") as stream:
+            stream.write("".join(traceback.format_exception(error)))
+        where = f"the traceback is in {log}"
+    except OSError:
+        where = "no log file could be written"
+    print(f"leaderfollower: internal error ({what}); {where}; please report it", file=sys.stderr)
+    return EXIT_INTERNAL_ERROR
 
 
 if __name__ == "__main__":
