@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import os
+import stat
 import tomllib
 import warnings
 from collections.abc import Callable, Mapping
@@ -90,14 +91,9 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     source = os.fspath(path)
     file = Path(source)
     try:
-        raw = file.read_bytes()
-    except IsADirectoryError:
-        raise ScenarioError("", "cannot read the scenario: it is a directory", source) from None
-    except FileNotFoundError:
-        raise ScenarioError("", "cannot read the scenario: no such file", source) from None
-    except OSError as error:
-        reason = error.strerror or type(error).__name__
-        raise ScenarioError("", f"cannot read the scenario: {_one_line(reason)}", source) from None
+        raw = read_bounded(file)
+    except _Unreadable as error:
+        raise ScenarioError("", f"cannot read the scenario: {error}", source) from None
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as error:
@@ -128,6 +124,55 @@ def with_overrides(scenario: Scenario, **changes: Any) -> Scenario:
     return dataclasses.replace(scenario, **changes)
 
 
+# --- bounded reads ---------------------------------------------------------------------------------
+
+MAX_FILE_BYTES = 64 * 1024 * 1024
+"""The largest scenario or table file read (64 MiB): anything larger is bad input, not a hang."""
+
+
+class _Unreadable(Exception):
+    """Why a file could not be read, as the end of a one-line message (never its contents)."""
+
+
+def read_bounded(file: Path, limit: int = MAX_FILE_BYTES) -> bytes:
+    """The bytes of ``file``, which must be a regular file of at most ``limit`` bytes.
+
+    The file is opened without blocking (a FIFO or a device never hangs the open) and checked with
+    ``fstat`` before anything is read; the read itself is bounded by ``limit + 1`` bytes, so a file
+    that grows while it is read is refused too.
+    """
+    try:
+        fd = os.open(file, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY | os.O_CLOEXEC)
+    except FileNotFoundError:
+        raise _Unreadable("no such file") from None
+    except IsADirectoryError:
+        raise _Unreadable("it is a directory") from None
+    except OSError as error:
+        raise _Unreadable(_one_line(error.strerror or type(error).__name__)) from None
+    try:
+        info = os.fstat(fd)
+        if stat.S_ISDIR(info.st_mode):
+            raise _Unreadable("it is a directory")
+        if not stat.S_ISREG(info.st_mode):
+            raise _Unreadable("not a regular file (a device, a pipe or a socket)")
+        if info.st_size > limit:
+            raise _Unreadable(f"larger than the limit of {limit // (1024 * 1024)} MiB ({info.st_size} bytes)")
+        chunks, size = [], 0
+        while size <= limit:
+            chunk = os.read(fd, limit + 1 - size)
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+        if size > limit:
+            raise _Unreadable(f"larger than the limit of {limit // (1024 * 1024)} MiB")
+        return b"".join(chunks)
+    except OSError as error:
+        raise _Unreadable(_one_line(error.strerror or type(error).__name__)) from None
+    finally:
+        os.close(fd)
+
+
 # --- structure and type checks -------------------------------------------------------------------
 
 
@@ -144,11 +189,10 @@ def _describe(value: Any) -> str:
     if isinstance(value, list):
         return f"an array of {len(value)} item{'' if len(value) == 1 else 's'}"
     if isinstance(value, str):
-        text = repr(value)
-        text = text if len(text) <= 60 else text[:57] + "...'"
+        text = repr(value[:40]) if len(value) <= 40 else repr(value[:40])[:-1] + "...'"
         return f"the string {text}"
     text = _one_line(repr(value))
-    return text if len(text) <= 60 else text[:57] + "..."
+    return text if len(text) <= 40 else text[:40] + "..."
 
 
 def _join(path: str, key: str) -> str:
@@ -317,33 +361,60 @@ def _reference(data: Mapping[str, Any], base_dir: Path) -> Reference:
 
 
 def _read_table(file: Path, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Columns t, v, omega of a CSV file with an optional header line ``t,v,omega``."""
+    """Columns t, v, omega of a CSV file with an optional header line ``t,v,omega``.
+
+    Errors name the file as the scenario gives it (its first 40 characters) and, for a table that
+    does not parse, the line number and column: never a line of the file.
+    """
+    shown = name if len(name) <= 40 else name[:40] + "..."
     try:
-        text = file.read_text(encoding="utf-8")
-        lines = text.splitlines()
-        skip = 0
-        if lines:
-            try:
-                [float(cell) for cell in lines[0].split(",")]
-            except ValueError:
-                skip = 1
+        text = read_bounded(file).decode("utf-8")
+    except _Unreadable as error:
+        raise ScenarioError("reference.file", f"cannot read '{shown}': {error}") from None
+    except UnicodeDecodeError as error:
+        raise ScenarioError("reference.file", f"cannot read '{shown}': not UTF-8 text (byte {error.start})") from None
+    lines = text.splitlines()
+    skip = 0
+    if lines and not _numeric_line(lines[0]):
+        skip = 1  # a header
+    try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            table = np.loadtxt(io.StringIO(text), delimiter=",", ndmin=2, skiprows=skip)
-    except FileNotFoundError:
-        raise ScenarioError("reference.file", f"cannot read '{name}': no such file") from None
-    except IsADirectoryError:
-        raise ScenarioError("reference.file", f"cannot read '{name}': it is a directory") from None
-    except UnicodeDecodeError:
-        raise ScenarioError("reference.file", f"cannot read '{name}': not UTF-8 text") from None
-    except Exception as error:  # noqa: BLE001 (any reader failure is bad input, in one line)
-        reason = _one_line(getattr(error, "strerror", None) or str(error)) or type(error).__name__
-        raise ScenarioError("reference.file", f"cannot read '{name}': {reason}") from None
+            table = np.loadtxt(io.StringIO(text), delimiter=",", ndmin=2, skiprows=skip, dtype=float)
+    except Exception:  # noqa: BLE001 (locate the cell that does not parse, without quoting it)
+        raise ScenarioError("reference.file", f"'{shown}': {_first_bad_cell(lines, skip)}") from None
     if table.shape[0] == 0:
         raise ScenarioError("reference.file", f"'{name}': expected rows t,v,omega, got no data")
     if table.shape[1] != 3:
         raise ScenarioError("reference.file", f"'{name}': expected 3 columns t,v,omega, got {table.shape[1]}")
     return table[:, 0], table[:, 1], table[:, 2]
+
+
+def _numeric_line(line: str) -> bool:
+    try:
+        [float(cell) for cell in line.split(",")]
+    except ValueError:
+        return False
+    return True
+
+
+def _first_bad_cell(lines: list[str], skip: int) -> str:
+    """Where a CSV table first fails to parse: ``line L, column C: ...`` (1-based), no contents."""
+    width = None
+    for number, line in enumerate(lines[skip:], start=skip + 1):
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        cells = line.split("#", 1)[0].split(",")
+        for column, cell in enumerate(cells, start=1):
+            try:
+                float(cell)
+            except ValueError:
+                return f"line {number}, column {column}: expected a number"
+        if width is None:
+            width = len(cells)
+        elif len(cells) != width:
+            return f"line {number}: expected {width} columns t,v,omega like the lines before, got {len(cells)}"
+    return "expected rows of numbers t,v,omega"
 
 
 # --- robots --------------------------------------------------------------------------------------

@@ -10,6 +10,7 @@ file (:mod:`leaderfollower.scenario.toml`) or from Python; a bad value raises
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -77,6 +78,26 @@ def _expression(field_name: str, text: str) -> Program:
         return compile_expression(text)
     except ExpressionError as error:
         raise ScenarioError(field_name, str(error)) from None
+
+
+NAME_MAX = 64
+_NAME = re.compile(rf"[A-Za-z0-9_.-]{{1,{NAME_MAX}}}")
+MAX_RUNS = 10**9
+"""The most runs a Monte-Carlo study may ask for."""
+
+
+def _name(field_name: str, value: object) -> str:
+    """A scenario or robot name: 1 to 64 ASCII letters, digits, ``_``, ``-``, ``.`` (it names
+    files, folders and table columns, and is printed on terminals)."""
+    if not isinstance(value, str):
+        raise ScenarioError(field_name, f"expected a name as a string, got {type(value).__name__}")
+    if not _NAME.fullmatch(value) or value in (".", ".."):
+        shown = value if len(value) <= 40 else value[:40] + "..."
+        raise ScenarioError(
+            field_name,
+            f"expected at most {NAME_MAX} letters, digits, '_', '-' or '.', got {shown!r} ({len(value)} characters)",
+        )
+    return value
 
 
 def _set(obj: object, name: str, value: object) -> None:
@@ -236,8 +257,7 @@ class Robot:
     rho0: float = 1.0
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name.strip():
-            raise ScenarioError("name", f"expected a non-empty string, got {self.name!r}")
+        _name("name", self.name)
         if self.name == REFERENCE:
             raise ScenarioError("name", f"'{REFERENCE}' is reserved for the virtual leader")
         if not isinstance(self.leader, str):
@@ -316,6 +336,8 @@ class MonteCarlo:
     def __post_init__(self) -> None:
         for name, low in (("runs", 1), ("seed", 0)):
             _set(self, name, _whole(name, getattr(self, name), low))
+        if self.runs > MAX_RUNS:
+            raise ScenarioError("runs", f"expected a whole number <= {MAX_RUNS:.0e}, got {self.runs}")
         _set(self, "position_spread", _non_negative("position_spread", self.position_spread))
         _set(self, "heading_spread", _non_negative("heading_spread", self.heading_spread))
 
@@ -335,8 +357,7 @@ class Scenario:
     montecarlo: MonteCarlo | None = None
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name.strip():
-            raise ScenarioError("name", f"expected a non-empty string, got {self.name!r}")
+        _name("name", self.name)
         _set(self, "duration", _positive("duration", self.duration))
         if self.controller not in CONTROLLERS:
             raise ScenarioError("controller", f"expected one of {', '.join(CONTROLLERS)}, got {self.controller!r}")

@@ -29,7 +29,7 @@ from leaderfollower.engine.fleet import fleet_arrays, initial_state, state_layou
 from leaderfollower.engine.outputs import StreamedFile, atomic_write, deferred_signals
 from leaderfollower.engine.results import SETTLE_TOLERANCE, Result, outcome, write_json
 from leaderfollower.engine.simulation import ENGINES, STATUS_NAMES, failure_message, simulate
-from leaderfollower.scenario.types import InitialState, MonteCarlo, Scenario
+from leaderfollower.scenario.types import NAME_MAX, InitialState, MonteCarlo, Scenario
 
 RUN_STATUS = {"finished": "ok", "diverged": "diverged", "failed": "failed"}
 ROBOT_COLUMNS = ("x0", "y0", "theta0", "final_e", "settle_time", "peak_tau")
@@ -55,7 +55,8 @@ def run_scenario(scenario: Scenario, spec: MonteCarlo, run: int) -> Scenario:
         )
         for robot, (x, y, theta) in zip(scenario.robots, poses, strict=True)
     )
-    return dataclasses.replace(scenario, name=f"{scenario.name}-run{run}", robots=robots)
+    suffix = f"-run{run}"
+    return dataclasses.replace(scenario, name=scenario.name[: NAME_MAX - len(suffix)] + suffix, robots=robots)
 
 
 @dataclass(frozen=True)
