@@ -17,6 +17,7 @@ import signal
 import sys
 import tempfile
 import traceback
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -227,6 +228,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``leaderfollower`` command; returns the exit code."""
     args = build_parser().parse_args(argv)
     previous = signal.signal(signal.SIGTERM, _terminate) if _in_main_thread() else None
+    # Overflow in a diverged run's numbers is reported by its status, in one line; not as warnings.
+    warnings.filterwarnings("ignore", category=RuntimeWarning)
     try:
         return args.handler(args)
     except InputError as error:

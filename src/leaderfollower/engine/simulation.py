@@ -130,17 +130,36 @@ def simulate(scenario: Scenario, engine: str | None = None) -> Result:
 
 
 def failure_message(scenario: Scenario, layout: StateLayout, trajectory: Trajectory) -> str:
-    """One line saying why a run stopped early, naming the time and the robot."""
+    """One line saying why a run stopped early, naming the time and the robot (and the reference,
+    when its velocities or their derivatives are not finite or exceed the divergence bound there)."""
     if trajectory.status == dop853.FINISHED:
         return ""
     when = f"t = {trajectory.t_stop:.6g} s"
+    note = _reference_note(scenario, trajectory.t_stop)
     if trajectory.status == dop853.FAILED:
-        return f"integration failed at {when}: the step size fell below the spacing of floating-point times"
+        return f"integration failed at {when}: the step size fell below the spacing of floating-point times{note}"
     if trajectory.status == dop853.TOO_MANY_STEPS:
         return (
             f"integration failed at {when}: {scenario.solver.max_steps} steps taken without reaching the "
-            f"end (see [solver] max_steps)"
+            f"end (see [solver] max_steps){note}"
         )
+    return _divergence_message(scenario, layout, trajectory, when) + note
+
+
+def _reference_note(scenario: Scenario, t: float) -> str:
+    """``; the reference's velocities ... reach X there`` when ``v_r, ω_r`` or a derivative is not finite
+    or beyond the divergence bound at ``t``, else an empty string."""
+    with np.errstate(all="ignore"):
+        values = evaluate_signals(signal_bank(scenario.reference, scenario.excitation.p), np.array([float(t)]))
+        signals = np.abs(values[0, :2, :])
+    bound = scenario.solver.divergence_bound
+    if np.all(np.isfinite(signals)) and signals.max() <= bound:
+        return ""
+    worst = float(np.nanmax(np.where(np.isfinite(signals), signals, np.inf))) if signals.size else float("nan")
+    return f"; the reference's velocities or their derivatives reach {worst:.3g} there"
+
+
+def _divergence_message(scenario: Scenario, layout: StateLayout, trajectory: Trajectory, when: str) -> str:
     index = trajectory.bad_component
     robot = layout.robot_of(index)
     if index < 0:
