@@ -378,6 +378,8 @@ class OutputFolder:
         except FileNotFoundError:
             return None
         except OSError as error:
+            if error.errno == errno.ELOOP:
+                return None  # a symlink planted at the manifest's name is no manifest: never read
             raise OutputError(_describe_os_error(error, f"--out: {self.path / MANIFEST}")) from None
         try:
             data = os.read(handle, 64 << 20)
