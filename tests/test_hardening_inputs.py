@@ -1,0 +1,187 @@
+"""Issue 9, inputs: bounded reads (regular files of at most 64 MiB), errors that never quote an
+unrelated file, name rules, bounded ``--runs``."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from leaderfollower.scenario.bundled import bundled_scenario
+from leaderfollower.scenario.toml import MAX_FILE_BYTES
+
+# Runs the command line in a child and prints its exit code and peak resident memory (kB).
+MEASURE = """
+import resource, sys
+from leaderfollower import cli
+code = cli.main(sys.argv[1:])
+print(code, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, flush=True)
+"""
+
+
+def measured(*args: object, cwd: Path) -> tuple[int, float, float, str]:
+    """(exit code, peak memory in MB, wall seconds, stderr) of ``leaderfollower ARGS``."""
+    start = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, "-c", MEASURE, *map(str, args)], cwd=cwd, capture_output=True, text=True, timeout=60
+    )
+    wall = time.monotonic() - start
+    code, peak_kb = proc.stdout.split()
+    return int(code), int(peak_kb) / 1024, wall, proc.stderr
+
+
+def base_text(duration: float = 1.0) -> str:
+    return bundled_scenario("paper-pe-dynamic").read_text().replace("duration = 100.0", f"duration = {duration}")
+
+
+def table_scenario(tmp_path: Path, file: str) -> Path:
+    text = base_text().replace('kind = "expression"', f'kind = "table"\nfile = "{file}"')
+    lines = [line for line in text.splitlines() if not line.startswith(("v = ", "omega = "))]
+    path = tmp_path / "table.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def hostile(kind: str, tmp_path: Path) -> Path:
+    if kind == "dev-zero":
+        return Path("/dev/zero")
+    if kind == "fifo":
+        path = tmp_path / "fifo"
+        os.mkfifo(path)
+        return path
+    if kind == "directory":
+        path = tmp_path / "folder"
+        path.mkdir()
+        return path
+    path = tmp_path / "huge"
+    with open(path, "wb") as stream:  # 100 MiB, sparse
+        stream.truncate(100 * 1024 * 1024)
+    return path
+
+
+KINDS = ["dev-zero", "fifo", "directory", "100-MiB"]
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("role", ["scenario", "table"])
+def test_a_hostile_file_is_exit_2_within_5_s_and_200_mb(kind, role, tmp_path):
+    target = hostile(kind, tmp_path)
+    scenario = target if role == "scenario" else table_scenario(tmp_path, str(target))
+    out = tmp_path / "out"
+    code, peak_mb, wall, stderr = measured("run", scenario, "--out", out, cwd=tmp_path)
+    assert code == 2, stderr
+    assert len(stderr.splitlines()) == 1 and "Traceback" not in stderr
+    assert wall < 5.0, f"took {wall:.1f} s"
+    assert peak_mb < 200, f"peaked at {peak_mb:.0f} MB"
+    assert not out.exists()
+    if kind == "100-MiB":
+        assert "64 MiB" in stderr
+
+
+def test_the_limit_is_64_mib():
+    assert MAX_FILE_BYTES == 64 * 1024 * 1024
+
+
+def test_a_table_that_does_not_parse_names_line_and_column_and_never_quotes_it(tmp_path):
+    secret = "daemon:$6$zqxHashThatMustNotLeak:19000:0:99999:7:::"
+    (tmp_path / "ref.csv").write_text(f"t,v,omega\n0,1,0\n1,1,0\n{secret}\n2,1,0\n")
+    scenario = table_scenario(tmp_path, "ref.csv")
+    proc = subprocess.run(
+        [sys.executable, "-m", "leaderfollower.cli", "run", str(scenario), "--out", str(tmp_path / "out")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    assert "line 4, column 1" in proc.stderr
+    assert "zqxHash" not in proc.stderr and "daemon" not in proc.stderr and "19000" not in proc.stderr
+
+
+def test_an_unrelated_file_as_table_is_never_quoted(tmp_path):
+    (tmp_path / "passwords").write_text("alice:hunter2\nbob:correct-horse-battery\n")
+    scenario = table_scenario(tmp_path, "passwords")
+    proc = subprocess.run(
+        [sys.executable, "-m", "leaderfollower.cli", "run", str(scenario), "--out", str(tmp_path / "out")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    assert "hunter2" not in proc.stderr and "horse" not in proc.stderr and "alice" not in proc.stderr
+    assert "line 2, column 1" in proc.stderr
+
+
+# --- names ----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "name",
+    ["x" * 65, "R 1", "R\\u001b[31m", "R\\u0007", "../up", "é", "", "..", "R/1"],
+    ids=["65-chars", "space", "escape", "bell", "slash-dots", "non-ascii", "empty", "dots", "slash"],
+)
+@pytest.mark.parametrize("where", ["robot", "scenario"])
+def test_a_bad_name_is_exit_2_in_one_line_without_control_characters(name, where, tmp_path):
+    text = base_text()
+    if where == "robot":
+        text = text.replace('name = "R4"', f'name = "{name}"').replace('leader = "R4"', f'leader = "{name}"')
+    else:
+        text = text.replace('name = "paper-pe-dynamic"', f'name = "{name}"')
+    (tmp_path / "s.toml").write_text(text)
+    proc = subprocess.run(
+        [sys.executable, "-m", "leaderfollower.cli", "run", "s.toml", "--out", "out"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert len(proc.stderr.splitlines()) == 1
+    assert all(ch.isprintable() for ch in proc.stderr.rstrip("\n"))
+    assert "64" in proc.stderr and "name" in proc.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_64_character_name_is_accepted():
+    from leaderfollower.scenario.types import InitialState, Robot
+
+    assert Robot(name="a.b-c_" + "x" * 58, leader="reference", initial=InitialState(0, 0, 0)).name.startswith("a.b")
+
+
+def test_run_scenarios_of_a_study_keep_names_within_the_limit(paper):
+    import dataclasses
+
+    from leaderfollower.scenario.types import MonteCarlo
+    from leaderfollower.studies.montecarlo import run_scenario
+
+    scenario = dataclasses.replace(paper("paper-pe-dynamic"), name="n" * 64)
+    assert len(run_scenario(scenario, MonteCarlo(), 999_999_999).name) <= 64
+
+
+# --- --runs --------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("how", ["option", "table"])
+def test_more_than_a_billion_runs_is_exit_2(how, tmp_path):
+    text = base_text()
+    options = []
+    if how == "option":
+        options = ["--runs", "1000000001"]
+    else:
+        text += "\n[montecarlo]\nruns = 1000000000000000000000000000000\n"
+    (tmp_path / "s.toml").write_text(text)
+    start = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, "-m", "leaderfollower.cli", "montecarlo", "s.toml", *options, "--out", "out"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert len(proc.stderr.splitlines()) == 1 and "runs" in proc.stderr
+    assert time.monotonic() - start < 30
+    assert not (tmp_path / "out").exists()
