@@ -311,7 +311,7 @@ def test_a_killed_client_resumes_to_the_dataset_of_an_uninterrupted_sweep(tmp_pa
     assert 0 < done_at_kill < len(sweep.chunks(1)), "the sweep ended before the client was killed"
     assert len(done_chunks(out)) < len(sweep.chunks(1))
     assert cli.main(["sweep", str(path), "--out", str(out), "--chunk", "1", "--resume", "--no-progress"]) == 0
-    assert not list((out / "runs").glob(".part-*"))
+    assert not [p for p in (out / "runs").iterdir() if not p.name.startswith("part-")]
     assert comparable(complete(out, sweep)) == comparable(complete(whole, sweep))
     assert (out / "summary.csv").read_text() == (whole / "summary.csv").read_text()
 

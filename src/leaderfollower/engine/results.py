@@ -21,6 +21,8 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from leaderfollower.engine.outputs import atomic_write
+
 SETTLE_TOLERANCE = 1e-3
 """Default ``|e|`` below which a robot counts as settled (and a run as converged); a scenario's
 ``[output] settle_tolerance`` sets its own."""
@@ -145,11 +147,7 @@ class Result:
         arrays = {name: getattr(self, name) for name in ARRAYS}
         arrays["names"] = np.asarray(self.names, dtype=str)
         arrays["leaders"] = np.asarray(self.leaders, dtype=str)
-        partial = path.with_name(path.name + ".partial")
-        with open(partial, "wb") as stream:
-            np.savez(stream, meta=np.asarray(json.dumps(meta)), **arrays)
-        os.replace(partial, path)
-        return path
+        return atomic_write(path, lambda stream: np.savez(stream, meta=np.asarray(json.dumps(meta)), **arrays))
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Result:
@@ -257,8 +255,4 @@ def _number(value: float) -> float | None:
 
 def write_json(path: str | os.PathLike[str], data: Any) -> Path:
     """Write ``data`` as indented JSON; the file appears complete or not at all."""
-    path = Path(path)
-    partial = path.with_name(path.name + ".partial")
-    partial.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8")
-    os.replace(partial, path)
-    return path
+    return atomic_write(path, (json.dumps(data, indent=2, allow_nan=False) + "\n").encode("utf-8"))

@@ -16,11 +16,11 @@ import copy
 import csv
 import dataclasses
 import hashlib
+import io
 import itertools
 import json
 import math
 import os
-import tempfile
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from leaderfollower.engine.outputs import TEMP_PREFIX, TEMP_SUFFIX, atomic_write
 from leaderfollower.errors import InputError, ScenarioError
 from leaderfollower.scenario.toml import read_toml, scenario_from_dict
 from leaderfollower.scenario.types import MonteCarlo, Scenario
@@ -302,16 +303,7 @@ def write_part(out: Path, chunk: int, rows: list[dict[str, Any]], columns: Seque
 
     table = pa.table({name: [row[name] for row in rows] for name in columns})
     target = part_path(out, chunk)
-    descriptor, temporary = tempfile.mkstemp(prefix=f".part-{chunk:06d}-", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(descriptor, "wb") as stream:
-            pq.write_table(table, stream)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(temporary, target)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+    atomic_write(target, lambda stream: pq.write_table(table, stream))
     return target
 
 
@@ -330,10 +322,7 @@ def _state(sweep: Sweep, chunk: int) -> dict[str, Any]:
 
 
 def _write_json(path: Path, data: Any) -> None:
-    descriptor, temporary = tempfile.mkstemp(prefix=f".{path.name}-", suffix=".tmp", dir=path.parent)
-    with os.fdopen(descriptor, "w", encoding="utf-8") as stream:
-        stream.write(json.dumps(data, indent=2, allow_nan=False) + "\n")
-    os.replace(temporary, path)
+    atomic_write(path, (json.dumps(data, indent=2, allow_nan=False) + "\n").encode())
 
 
 def prepare(sweep: Sweep, out: Path, chunk: int, resume: bool, create: bool = True) -> set[int]:
@@ -351,7 +340,7 @@ def prepare(sweep: Sweep, out: Path, chunk: int, resume: bool, create: bool = Tr
             raise InputError(f"--resume: {sweep.source} (or its base scenario) changed since the sweep in {out} began")
         if state.get("chunk") != chunk:
             raise InputError(f"--chunk: the sweep in {out} uses chunks of {state.get('chunk')} runs, got {chunk}")
-        for stale in (out / PARTS).glob(".part-*.tmp") if create else ():  # being written when the client died
+        for stale in (out / PARTS).glob(f"{TEMP_PREFIX}*{TEMP_SUFFIX}") if create else ():  # a client died writing
             stale.unlink(missing_ok=True)
         return done_chunks(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
@@ -447,14 +436,11 @@ def summarise(sweep: Sweep, out: Path) -> Path:
             summary["settle_time_percentiles"]["p50"], summary["settle_time_percentiles"]["p90"],
             summary["runs_never_settled"], summary["worst_run"],
         ])  # fmt: skip
-    path = out / "summary.csv"
-    descriptor, temporary = tempfile.mkstemp(prefix=".summary.csv-", suffix=".tmp", dir=out)
-    with os.fdopen(descriptor, "w", newline="", encoding="utf-8") as stream:
-        writer = csv.writer(stream)
-        writer.writerow(header)
-        writer.writerows([["" if cell is None else _cell(cell) for cell in line] for line in lines])
-    os.replace(temporary, path)
-    return path
+    text = io.StringIO()
+    writer = csv.writer(text)
+    writer.writerow(header)
+    writer.writerows([["" if cell is None else _cell(cell) for cell in line] for line in lines])
+    return atomic_write(out / "summary.csv", text.getvalue().encode())
 
 
 def axis_cell(value: Any) -> Any:

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure as MplFigure
 
+from leaderfollower.engine.outputs import atomic_write
 from leaderfollower.engine.simulation import simulate
 from leaderfollower.studies.montecarlo import Study, run_scenario, study_columns
 from leaderfollower.studies.sweep import Sweep, read_rows
@@ -21,9 +22,12 @@ REFERENCE_LABELS = {"expression": "PE", "table": "PE (table)", "vanishing": "van
 
 
 def cell_label(sweep: Sweep, point: int) -> str:
-    """``PE · leader · dynamic``: the point's axis values, a reference table by its kind."""
+    """``PE · leader · dynamic``: the point's values of the axes that vary, a reference table by
+    its kind."""
     parts = []
-    for value in sweep.points[point]:
+    for value, values in zip(sweep.points[point], sweep.axis_values, strict=True):
+        if len(values) == 1:
+            continue
         if isinstance(value, dict):
             parts.append(REFERENCE_LABELS.get(value.get("kind"), json.dumps(value, sort_keys=True)))
         else:
@@ -63,7 +67,7 @@ def _settle_figure(sweep: Sweep, studies: Sequence[Study], path: Path) -> None:
         ax.tick_params(labelsize="x-small")
     for ax in axes[len(studies) :]:
         ax.set_visible(False)
-    fig.savefig(path, dpi=100)
+    atomic_write(path, lambda stream, fig=fig: fig.savefig(stream, dpi=100, format="png"))
 
 
 def _slowest_figure(sweep: Sweep, studies: Sequence[Study], path: Path) -> None:
@@ -88,7 +92,7 @@ def _slowest_figure(sweep: Sweep, studies: Sequence[Study], path: Path) -> None:
     axes[0].legend(fontsize="xx-small", ncol=2)
     for ax in axes[len(studies) :]:
         ax.set_visible(False)
-    fig.savefig(path, dpi=100)
+    atomic_write(path, lambda stream, fig=fig: fig.savefig(stream, dpi=100, format="png"))
 
 
 def _fmt(value: Any) -> str:
@@ -146,5 +150,5 @@ settling time is the time after which every |e_i| stays below it.</p>
 </body></html>
 """
     path = out / "atlas.html"
-    path.write_text(page, encoding="utf-8")
+    atomic_write(path, page.encode("utf-8"))
     return path

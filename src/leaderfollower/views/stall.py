@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure as MplFigure
 
+from leaderfollower.engine.outputs import atomic_write
 from leaderfollower.studies.stall import LAST, THRESHOLD, LawOutcome
 
 LAW_COLOURS = {"leader": "tab:red", "forwarded": "tab:blue", "minimum": "tab:green"}
@@ -45,7 +46,7 @@ def stall_figures(outcomes: Mapping[str, LawOutcome], names: Sequence[str], out:
     ax.set_ylabel(f"|e_i| at t = {horizon:g} s [m, rad]")
     ax.set_title("final formation errors over the runs, per robot and law of ρ", fontsize="small")
     paths.append(out / "stall_final_errors.png")
-    fig.savefig(paths[-1], dpi=110)
+    atomic_write(paths[-1], lambda stream, fig=fig: fig.savefig(stream, dpi=110, format="png"))
 
     fig = MplFigure(figsize=(8, 4.5), layout="constrained")
     ax = fig.add_subplot()
@@ -55,7 +56,7 @@ def stall_figures(outcomes: Mapping[str, LawOutcome], names: Sequence[str], out:
     ax.set_ylabel(f"slope of log|e_i| against log t over the last {LAST:.0%} of the run")
     ax.set_title("still converging (slope < 0) or stalled (slope ≈ 0)", fontsize="small")
     paths.append(out / "stall_end_slopes.png")
-    fig.savefig(paths[-1], dpi=110)
+    atomic_write(paths[-1], lambda stream, fig=fig: fig.savefig(stream, dpi=110, format="png"))
 
     fig = MplFigure(figsize=(8, 2.6 * len(outcomes)), layout="constrained")
     axes = fig.subplots(len(outcomes), 1, sharex=True, squeeze=False)[:, 0]
@@ -73,5 +74,5 @@ def stall_figures(outcomes: Mapping[str, LawOutcome], names: Sequence[str], out:
     axes[0].legend(fontsize="small", ncol=len(names))
     axes[-1].set_xlabel("t [s]")
     paths.append(out / "stall_rho.png")
-    fig.savefig(paths[-1], dpi=110)
+    atomic_write(paths[-1], lambda stream, fig=fig: fig.savefig(stream, dpi=110, format="png"))
     return paths

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure as MplFigure
 
+from leaderfollower.engine.outputs import atomic_write
 from leaderfollower.errors import InputError
 from leaderfollower.studies.sweep import SUMMARY_COLUMNS
 
@@ -54,7 +55,7 @@ def heat_map(
     note = f" (mean over {', '.join(others)})" if others else ""
     ax.set_title((title + ": " if title else "") + metric + note, fontsize="small")
     out = Path(out)
-    fig.savefig(out, dpi=120)
+    atomic_write(out, lambda stream, fig=fig: fig.savefig(stream, dpi=120, format="png"))
     return out
 
 
