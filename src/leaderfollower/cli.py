@@ -310,6 +310,16 @@ def command_stall_study(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _study_arguments(parser: argparse.ArgumentParser) -> None:
+    """The arguments of a study of one scenario over its [montecarlo] initial conditions."""
+    parser.add_argument("scenario", type=Path, help="scenario file (TOML) or a bundled scenario's name")
+    parser.add_argument("--runs", type=int, default=None, help="override [montecarlo] runs")
+    parser.add_argument("--seed", type=int, default=None, help="override [montecarlo] seed")
+    parser.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--force", action="store_true", help=FORCE_HELP)
+
+
 def _sweep_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="output folder (new, or the sweep's own with --resume)")
     where = parser.add_mutually_exclusive_group()
@@ -363,11 +373,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Simulate many runs from random initial conditions "
         "(the scenario's [montecarlo] table) over all cores.",
     )
-    montecarlo.add_argument("scenario", type=Path, help="scenario file (TOML) or a bundled scenario's name")
-    montecarlo.add_argument("--runs", type=int, default=None, help="override [montecarlo] runs")
-    montecarlo.add_argument("--seed", type=int, default=None, help="override [montecarlo] seed")
-    montecarlo.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
-    montecarlo.add_argument("--out", type=Path, required=True, help="output folder")
+    _study_arguments(montecarlo)
     montecarlo.add_argument(
         "--settle-tolerance",
         type=float,
@@ -375,7 +381,6 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="E",
         help="|e| below which a robot counts as settled (overrides [output] settle_tolerance, default 1e-3)",
     )
-    montecarlo.add_argument("--force", action="store_true", help=FORCE_HELP)
     montecarlo.add_argument("--no-progress", action="store_true", help="no progress bar")
     montecarlo.set_defaults(handler=command_montecarlo)
 
@@ -393,13 +398,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run the scenario's [montecarlo] initial conditions under rho_mode = leader, forwarded and "
         "minimum; write stall.json (final errors, end slopes, fraction below 1e-2, ρ) and three figures.",
     )
-    stall.add_argument("scenario", type=Path, help="scenario file (TOML) or a bundled scenario's name")
-    stall.add_argument("--runs", type=int, default=None, help="override [montecarlo] runs")
-    stall.add_argument("--seed", type=int, default=None, help="override [montecarlo] seed")
+    _study_arguments(stall)
     stall.add_argument("--duration", type=float, default=None, help="override the scenario's duration (s)")
-    stall.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
-    stall.add_argument("--out", type=Path, required=True, help="output folder")
-    stall.add_argument("--force", action="store_true", help=FORCE_HELP)
     stall.set_defaults(handler=command_stall_study)
 
     sweep = commands.add_parser(
