@@ -54,6 +54,7 @@ class Result:
     status: str = "finished"  # finished | diverged | failed
     message: str = ""
     solver: dict[str, Any] = field(default_factory=dict)
+    robot_loop: dict[str, Any] | None = None  # the [robot_loop] settings of a sampled-data run
 
     @property
     def ok(self) -> bool:
@@ -120,6 +121,8 @@ class Result:
             "message": self.message,
             "solver": self.solver,
         }
+        if self.robot_loop is not None:
+            meta["robot_loop"] = self.robot_loop
         arrays = {name: getattr(self, name) for name in ARRAYS}
         arrays["names"] = np.asarray(self.names, dtype=str)
         arrays["leaders"] = np.asarray(self.leaders, dtype=str)
@@ -141,6 +144,7 @@ class Result:
             status=meta["status"],
             message=meta["message"],
             solver=meta["solver"],
+            robot_loop=meta.get("robot_loop"),
             **arrays,
         )
 

@@ -118,6 +118,10 @@ def simulate(scenario: Scenario, engine: str | None = None) -> Result:
     ``engine`` overrides ``scenario.solver.engine``. A run that diverges or whose step size
     underflows returns what was computed up to then, with ``status`` and ``message`` saying why.
     """
+    if scenario.robot_loop is not None:  # the sampled-data loop of a real robot (engine/sampled.py)
+        from leaderfollower.engine.sampled import simulate_sampled  # noqa: PLC0415
+
+        return simulate_sampled(scenario)
     engine = engine or scenario.solver.engine
     if engine not in ENGINES:
         raise ValueError(f"unknown engine {engine!r} (expected one of {', '.join(ENGINES)})")

@@ -33,10 +33,12 @@ from leaderfollower.scenario.types import (
     Gains,
     InitialState,
     MonteCarlo,
+    Noise,
     Output,
     Params,
     Reference,
     Robot,
+    RobotLoop,
     Scenario,
     SetpointReference,
     Solver,
@@ -59,6 +61,7 @@ TOP_KEYS = (
     "defaults",
     "robots",
     "montecarlo",
+    "robot_loop",
 )
 OUTPUT_KEYS = ("dt",)
 SOLVER_KEYS = ("rtol", "atol", "engine", "divergence_bound", "max_steps")
@@ -70,8 +73,19 @@ REFERENCE_KEYS = {
     "setpoint": (),
     "table": ("file",),
 }
-ROBOT_KEYS = ("name", "leader", "offset", "initial", "params", "gains", "estimate0", "B", "rho0")
-DEFAULT_KEYS = ("params", "gains", "estimate0", "B", "rho0")
+ROBOT_KEYS = ("name", "leader", "offset", "initial", "params", "gains", "estimate0", "B", "rho0", "nominal_params")
+DEFAULT_KEYS = ("params", "gains", "estimate0", "B", "rho0", "nominal_params")
+ROBOT_LOOP_KEYS = (
+    "rate_hz",
+    "torque_limit",
+    "leader_acceleration",
+    "delay_samples",
+    "loss",
+    "noise",
+    "estimate_bounds",
+    "adaptation",
+)
+NOISE_KEYS = ("seed", "position_std", "heading_std", "velocity_std")
 INITIAL_KEYS = ("x", "y", "theta", "v", "omega")
 PARAM_KEYS = ("m1", "m2", "c")
 GAIN_KEYS = ("kx", "ky", "ktheta", "kd", "gamma")
@@ -362,6 +376,8 @@ def _robot_fields(table: Mapping[str, Any], path: str) -> dict[str, Any]:
         fields["B"] = _matrix2(table["B"], _join(path, "B"))
     if "rho0" in table:
         fields["rho0"] = _number(table["rho0"], _join(path, "rho0"))
+    if "nominal_params" in table:
+        fields["nominal_params"] = _number_table(table["nominal_params"], _join(path, "nominal_params"), PARAM_KEYS)
     return fields
 
 
@@ -377,6 +393,9 @@ def _build_robot(
     params = _make(Params, _join(path, "params"), **fields.get("params", {}))
     gains = _make(Gains, _join(path, "gains"), **fields.get("gains", {}))
     extra = {key: fields[key] for key in ("estimate0", "B", "rho0") if key in fields}
+    if "nominal_params" in fields:  # keys not given are the robot's true params
+        nominal = {**fields.get("params", {}), **fields["nominal_params"]}
+        extra["nominal_params"] = _make(Params, _join(path, "nominal_params"), **nominal)
     return _make(
         Robot,
         path,
@@ -425,7 +444,7 @@ def _robots(data: Mapping[str, Any], defaults: Mapping[str, Any]) -> tuple[Robot
         own = _robot_fields(table, path)
         fields = dict(defaults)
         for key, value in own.items():
-            if key in ("params", "gains"):
+            if key in ("params", "gains", "nominal_params"):
                 fields[key] = {**defaults.get(key, {}), **value}
             else:
                 fields[key] = value
@@ -449,6 +468,7 @@ def _build(data: Any, base_dir: Path) -> Scenario:
     defaults = _defaults(data, excitation.rho0)
     robots = _robots(data, defaults)
     montecarlo = _settings(data, "montecarlo", MonteCarlo, MONTECARLO_KEYS)
+    robot_loop = _robot_loop(data)
     return Scenario(
         name=name,
         duration=duration,
@@ -459,4 +479,35 @@ def _build(data: Any, base_dir: Path) -> Scenario:
         output=output,
         solver=solver,
         montecarlo=montecarlo,
+        robot_loop=robot_loop,
     )
+
+
+# --- the sampled-data loop -----------------------------------------------------------------------
+
+
+def _robot_loop(data: Mapping[str, Any]) -> RobotLoop | None:
+    """``[robot_loop]`` with its ``noise`` and ``estimate_bounds`` tables; None when absent."""
+    table = _section(data, "robot_loop")
+    if table is None:
+        return None
+    _check_keys(table, "robot_loop", ROBOT_LOOP_KEYS)
+    values: dict[str, Any] = {}
+    for key, item in table.items():
+        path = f"robot_loop.{key}"
+        if key in ("leader_acceleration", "adaptation"):
+            values[key] = _string(item, path)
+        elif key == "delay_samples":
+            values[key] = _whole(item, path)
+        elif key == "noise":
+            noise = _table(item, path, "a table [robot_loop.noise]")
+            _check_keys(noise, path, NOISE_KEYS)
+            read = {k: (_whole if k == "seed" else _number)(v, f"{path}.{k}") for k, v in noise.items()}
+            values[key] = _make(Noise, path, **read)
+        elif key == "estimate_bounds":
+            bounds = _table(item, path, "a table { m1 = [low, high], m2 = [low, high], c = [low, high] }")
+            _check_keys(bounds, path, PARAM_KEYS, required=PARAM_KEYS)
+            values[key] = tuple(_numbers(bounds[name], f"{path}.{name}", 2) for name in PARAM_KEYS)
+        else:
+            values[key] = _number(item, path)
+    return _make(RobotLoop, "robot_loop", **values)

@@ -234,6 +234,7 @@ class Robot:
     estimate0: Vector3 = (0.0, 0.0, 0.0)
     B: Matrix2 = ((1.0, 0.0), (0.0, 1.0))
     rho0: float = 1.0
+    nominal_params: Params | None = None  # what the known-parameter law believes (None: params)
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.strip():
@@ -252,6 +253,10 @@ class Robot:
         if abs(np.linalg.det(b)) <= 1e-12 * max(1.0, float(np.abs(b).max()) ** 2):
             raise ScenarioError("B", f"expected a full-rank matrix, got the singular {rows}")
         _set(self, "rho0", _non_negative("rho0", self.rho0))
+        if self.nominal_params is None:
+            _set(self, "nominal_params", self.params)
+        elif not isinstance(self.nominal_params, Params):
+            raise ScenarioError("nominal_params", f"expected Params, got {self.nominal_params!r}")
 
 
 # --- settings ----------------------------------------------------------------------------------
@@ -320,6 +325,76 @@ class MonteCarlo:
         _set(self, "heading_spread", _non_negative("heading_spread", self.heading_spread))
 
 
+LEADER_ACCELERATIONS = ("message", "estimate")
+ADAPTATIONS = ("euler", "normalized")
+
+
+@dataclass(frozen=True)
+class Noise:
+    """Odometry noise on what each robot measures of itself (and so sends): Gaussian, per robot
+    streams spawned from ``seed``."""
+
+    seed: int = 0
+    position_std: float = 0.0
+    heading_std: float = 0.0
+    velocity_std: float = 0.0
+
+    def __post_init__(self) -> None:
+        _set(self, "seed", _whole("seed", self.seed, 0))
+        for name in ("position_std", "heading_std", "velocity_std"):
+            _set(self, name, _non_negative(name, getattr(self, name)))
+
+
+@dataclass(frozen=True)
+class RobotLoop:
+    """The sampled-data loop of a real robot (docs/robot-loop.md): every controller runs at
+    ``rate_hz`` with zero-order-hold torques, optional torque limit, leader messages that may be
+    late (``delay_samples``) or lost (``loss``), odometry noise, and for the adaptive law an
+    optional projection box ``estimate_bounds`` ((low, high) for m1, m2, c) and adaptation step."""
+
+    rate_hz: float = 100.0
+    torque_limit: float | None = None
+    leader_acceleration: str = "message"
+    delay_samples: int = 0
+    loss: float = 0.0
+    noise: Noise = field(default_factory=Noise)
+    estimate_bounds: tuple[Vector2, Vector2, Vector2] | None = None
+    adaptation: str = "euler"
+
+    def __post_init__(self) -> None:
+        _set(self, "rate_hz", _positive("rate_hz", self.rate_hz))
+        if self.torque_limit is not None:
+            _set(self, "torque_limit", _positive("torque_limit", self.torque_limit))
+        if self.leader_acceleration not in LEADER_ACCELERATIONS:
+            raise ScenarioError(
+                "leader_acceleration",
+                f"expected one of {', '.join(LEADER_ACCELERATIONS)}, got {self.leader_acceleration!r}",
+            )
+        _set(self, "delay_samples", _whole("delay_samples", self.delay_samples, 0))
+        loss = _finite("loss", self.loss)
+        if not 0.0 <= loss < 1.0:
+            raise ScenarioError("loss", f"expected a probability in [0, 1), got {loss}")
+        _set(self, "loss", loss)
+        if not isinstance(self.noise, Noise):
+            raise ScenarioError("noise", f"expected Noise, got {self.noise!r}")
+        if self.adaptation not in ADAPTATIONS:
+            raise ScenarioError("adaptation", f"expected one of {', '.join(ADAPTATIONS)}, got {self.adaptation!r}")
+        if self.estimate_bounds is not None:
+            if len(self.estimate_bounds) != 3:
+                raise ScenarioError("estimate_bounds", "expected bounds for m1, m2, c")
+            bounds = []
+            for name, pair in zip(("m1", "m2", "c"), self.estimate_bounds, strict=True):
+                low, high = _vector(f"estimate_bounds.{name}", pair, 2)
+                if not low <= high:
+                    raise ScenarioError(f"estimate_bounds.{name}", f"expected [low, high] with low <= high, got {pair}")
+                bounds.append((low, high))
+            _set(self, "estimate_bounds", tuple(bounds))
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate_hz
+
+
 @dataclass(frozen=True)
 class Scenario:
     """A complete, validated formation experiment."""
@@ -333,6 +408,7 @@ class Scenario:
     output: Output = field(default_factory=Output)
     solver: Solver = field(default_factory=Solver)
     montecarlo: MonteCarlo | None = None
+    robot_loop: RobotLoop | None = None  # absent: the continuous-time loop
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.strip():

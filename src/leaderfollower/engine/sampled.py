@@ -1,0 +1,503 @@
+"""The sampled-data loop of a scenario with a ``[robot_loop]`` table: controllers at a fixed rate.
+
+At each sample ``t_k = k T`` every robot, leaders before followers, reads its odometry (the true
+state plus seeded Gaussian noise), takes the newest message of its leader that has arrived
+(``delay_samples`` late, possibly lost), and computes its held torque by the discrete-time law of
+:func:`leaderfollower.core.discrete.sample_update`. Between samples the plant (1)-(3) of every
+robot and the continuous reference vehicle are integrated with the held torques by classical
+fourth-order Runge-Kutta on substeps of at most ``SUBSTEP`` seconds (the plant is smooth between
+samples, so the integration error is far below the sampling effects studied here). The whole loop
+is one compiled function, called chunk by chunk so that noise is drawn in bounded memory.
+
+Messages: a robot's message of sample k is ``(t_k, x, y, θ, v, ω, v̇, ω̇)`` with its *measured* state
+and, in ``"message"`` mode, its own acceleration just after applying its new torque (nominal model);
+the kinematic robot sends its new velocity command and its rate. A follower at sample k uses its
+leader's message of sample ``k - d`` (the one of sample 0 while ``k < d``) unless that reception
+is lost (probability ``loss``, drawn per follower and sample from its own stream; sample 0's message
+is never lost), in which case it keeps the last one received. In ``"estimate"`` mode the leader's
+acceleration is the backward difference of the last two distinct messages received (zero while only
+one). A robot that follows the reference computes it on board: exact, never late or lost.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from leaderfollower.core import control, model
+from leaderfollower.core.closedloop import FleetArrays
+from leaderfollower.core.discrete import (
+    ADAPTATION_CODES,
+    OUT_ACCEL,
+    OUT_COLUMNS,
+    OUT_COMMAND,
+    OUT_ETA_STAR,
+    OUT_RHO_NEXT,
+    OUT_TAU,
+    OUT_THETA_HAT_NEXT,
+    sample_update,
+)
+from leaderfollower.core.layout import ADAPTIVE, CONTROLLER_CODES, KINEMATIC, REFERENCE_FIELDS, REFERENCE_SIZE
+from leaderfollower.engine.fleet import fleet_arrays
+from leaderfollower.engine.results import Result
+from leaderfollower.scenario.types import Scenario
+from leaderfollower.signals.expressions import eval_signal
+from leaderfollower.signals.reference import SIGNAL_OMEGA, SIGNAL_P, SIGNAL_V, evaluate_signals, signal_bank
+
+SUBSTEP = 1e-3
+"""Largest Runge-Kutta step of the plant between two samples, in seconds."""
+CHUNK = 2048
+"""Samples per call of the compiled loop (noise for one chunk is drawn at a time)."""
+
+PLANT_FIELDS = ("x", "y", "theta", "v", "omega")
+PLANT_STRIDE = len(PLANT_FIELDS)
+CONTROLLER_FIELDS = ("rho", "m1_hat", "m2_hat", "c_hat", "tau_1", "tau_2")
+"""Per-robot quantities checked at each sample after the plant's: a bad one is reported by name."""
+MESSAGE_SIZE = 8  # t, x, y, θ, v, ω, v̇, ω̇
+HELD_COLUMNS = 8  # τ1, τ2, ρ_k, Θ̂_k (3), v*_k, ω*_k: the controller's values in effect
+TRACE_COLUMNS = 15  # stamp of the leader message used, measured state (5), τ (2), ρ_k, Θ̂_k (3), lost, command (2)
+MESSAGE, ESTIMATE = 0, 1
+FINISHED, DIVERGED = 0, 1
+
+
+class LoopArrays(NamedTuple):
+    """The ``[robot_loop]`` settings and the per-robot data of the discrete law, as arrays."""
+
+    nominal: np.ndarray  # (N, 3) m1, m2, c the known-parameter law believes
+    b: np.ndarray  # (N, 2, 2)
+    period: float
+    torque_limit: float  # inf: none
+    acceleration_mode: int  # MESSAGE | ESTIMATE
+    delay: int
+    loss: float
+    adaptation: int
+    low: np.ndarray  # (3,) projection box of Θ̂ (-inf: none)
+    high: np.ndarray
+    bound: float  # divergence bound of every checked quantity
+
+
+class SampledRun(NamedTuple):
+    """What the sampled loop produced: output samples and, when asked for, a per-sample trace."""
+
+    times: np.ndarray  # (S,) output times reached
+    states: np.ndarray  # (S, 3 + 5 N) plant: reference pose, then x, y, θ, v, ω per robot
+    held: np.ndarray  # (S, N, HELD_COLUMNS)
+    status: int
+    t_stop: float
+    bad_robot: int  # -1: the reference (or none)
+    bad_field: str
+    samples: int  # controller samples taken
+    trace: np.ndarray | None  # (samples, N, TRACE_COLUMNS)
+    wall_s: float
+
+
+def loop_arrays(scenario: Scenario) -> LoopArrays:
+    loop = scenario.robot_loop
+    bounds = loop.estimate_bounds
+    low = np.full(3, -np.inf) if bounds is None else np.array([pair[0] for pair in bounds])
+    high = np.full(3, np.inf) if bounds is None else np.array([pair[1] for pair in bounds])
+    return LoopArrays(
+        nominal=np.array([robot.nominal_params.as_array() for robot in scenario.robots], dtype=float),
+        b=np.array([robot.B for robot in scenario.robots], dtype=float),
+        period=float(loop.period),
+        torque_limit=np.inf if loop.torque_limit is None else float(loop.torque_limit),
+        acceleration_mode=MESSAGE if loop.leader_acceleration == "message" else ESTIMATE,
+        delay=int(loop.delay_samples),
+        loss=float(loop.loss),
+        adaptation=ADAPTATION_CODES[loop.adaptation],
+        low=low,
+        high=high,
+        bound=float(scenario.solver.divergence_bound),
+    )
+
+
+def sample_count(duration: float, period: float) -> int:
+    """Samples ``k = 0, 1, ...`` with ``k T`` before the end of the run."""
+    return max(1, math.ceil(duration / period - 1e-9))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _plant_rhs(t, y, fleet, loop, controller, command, dy):
+    """``ẏ`` of the plant under held commands: reference vehicle (4) and every robot's (1)-(3)."""
+    v_r, _ = eval_signal(fleet.ops, fleet.consts, fleet.start, SIGNAL_V, t, fleet.breaks, fleet.coeffs, fleet.stack)
+    w_r, _ = eval_signal(fleet.ops, fleet.consts, fleet.start, SIGNAL_OMEGA, t, fleet.breaks, fleet.coeffs, fleet.stack)
+    dy[0], dy[1], dy[2] = model.unicycle_rates(y[2], v_r, w_r)
+    for i in range(fleet.parents.size):
+        b = REFERENCE_SIZE + PLANT_STRIDE * i
+        v, w = y[b + 3], y[b + 4]
+        dy[b], dy[b + 1], dy[b + 2] = model.unicycle_rates(y[b + 2], v, w)
+        if controller == KINEMATIC:
+            dy[b + 3] = dy[b + 4] = 0.0
+        else:
+            m1, m2, c = fleet.params[i, 0], fleet.params[i, 1], fleet.params[i, 2]
+            dy[b + 3], dy[b + 4] = model.acceleration(m1, m2, c, v, w, command[i, 0], command[i, 1])
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _rk4(t, y, h, fleet, loop, controller, command, k1, k2, k3, k4, work, out):
+    """One classical Runge-Kutta step of size h from (t, y) into ``out``."""
+    _plant_rhs(t, y, fleet, loop, controller, command, k1)
+    for j in range(y.size):
+        work[j] = y[j] + 0.5 * h * k1[j]
+    _plant_rhs(t + 0.5 * h, work, fleet, loop, controller, command, k2)
+    for j in range(y.size):
+        work[j] = y[j] + 0.5 * h * k2[j]
+    _plant_rhs(t + 0.5 * h, work, fleet, loop, controller, command, k3)
+    for j in range(y.size):
+        work[j] = y[j] + h * k3[j]
+    _plant_rhs(t + h, work, fleet, loop, controller, command, k4)
+    for j in range(y.size):
+        out[j] = y[j] + h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _bad(value, bound):
+    return not np.isfinite(value) or abs(value) > bound
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def run_samples(
+    fleet: FleetArrays,
+    loop: LoopArrays,
+    k_first: int,
+    k_stop: int,
+    t_end: float,
+    y: np.ndarray,
+    rho: np.ndarray,
+    theta_hat: np.ndarray,
+    command: np.ndarray,
+    held: np.ndarray,
+    ring: np.ndarray,
+    first: np.ndarray,
+    received: np.ndarray,
+    previous: np.ndarray,
+    count: np.ndarray,
+    noise: np.ndarray,
+    uniform: np.ndarray,
+    t_out: np.ndarray,
+    cursor: np.ndarray,
+    states_out: np.ndarray,
+    held_out: np.ndarray,
+    trace: np.ndarray,
+    record_trace: bool,
+) -> tuple[int, float, int, int]:
+    """Run samples ``k_first .. k_stop - 1``, each followed by the plant's motion to the next.
+
+    Every array argument is state carried from chunk to chunk and updated in place; ``noise``
+    (chunk, N, 5) holds the scaled odometry noise and ``uniform`` (chunk, N) the loss draws of
+    this chunk. ``cursor[0]`` is the next output sample. Returns ``(status, t_stop, robot, field)``
+    where ``field`` indexes PLANT_FIELDS then CONTROLLER_FIELDS (robot -1: the reference).
+    """
+    controller = fleet.controller
+    period = loop.period
+    slots = loop.delay + 1
+    out = np.empty(OUT_COLUMNS)
+    own = np.empty(PLANT_STRIDE)
+    leader = np.empty(7)
+    k1, k2, k3, k4 = np.empty(y.size), np.empty(y.size), np.empty(y.size), np.empty(y.size)
+    work, y_new, y_part = np.empty(y.size), np.empty(y.size), np.empty(y.size)
+    for k in range(k_first, k_stop):
+        row = k - k_first
+        t = k * period
+        ops, consts, start, stack = fleet.ops, fleet.consts, fleet.start, fleet.stack
+        v_r, v_r_dot = eval_signal(ops, consts, start, SIGNAL_V, t, fleet.breaks, fleet.coeffs, stack)
+        w_r, w_r_dot = eval_signal(ops, consts, start, SIGNAL_OMEGA, t, fleet.breaks, fleet.coeffs, stack)
+        p, p_dot = eval_signal(ops, consts, start, SIGNAL_P, t, fleet.breaks, fleet.coeffs, stack)
+        for i in fleet.order:
+            base = REFERENCE_SIZE + PLANT_STRIDE * i
+            for j in range(PLANT_STRIDE):
+                own[j] = y[base + j] + noise[row, i, j]
+            parent = fleet.parents[i]
+            lost = False
+            if parent < 0:
+                leader[0], leader[1], leader[2] = y[0], y[1], y[2]
+                leader[3], leader[4], leader[5], leader[6] = v_r, w_r, v_r_dot, w_r_dot
+                stamp = t
+            else:
+                sent = k - loop.delay
+                lost = sent >= 1 and uniform[row, i] < loop.loss
+                if not lost:
+                    message = first[parent] if sent <= 0 else ring[parent, sent % slots]
+                    if count[i] == 0 or message[0] != received[i, 0]:
+                        previous[i, :] = received[i, :]
+                        received[i, :] = message
+                        count[i] += 1
+                msg = received[i]
+                stamp = msg[0]
+                for j in range(5):
+                    leader[j] = msg[1 + j]
+                if loop.acceleration_mode == MESSAGE:
+                    leader[5], leader[6] = msg[6], msg[7]
+                elif count[i] >= 2:
+                    gap = msg[0] - previous[i, 0]
+                    leader[5] = (msg[4] - previous[i, 4]) / gap
+                    leader[6] = (msg[5] - previous[i, 5]) / gap
+                else:
+                    leader[5] = leader[6] = 0.0
+            sample_update(
+                controller,
+                own,
+                leader,
+                fleet.offsets[i, 0],
+                fleet.offsets[i, 1],
+                rho[i],
+                theta_hat[i],
+                loop.nominal[i],
+                fleet.gains[i],
+                loop.b[i],
+                fleet.b_inverse[i],
+                p,
+                p_dot,
+                fleet.f_threshold,
+                period,
+                loop.torque_limit,
+                loop.adaptation,
+                loop.low,
+                loop.high,
+                out,
+            )
+            h = held[i]
+            h[0], h[1] = out[OUT_TAU], out[OUT_TAU + 1]
+            h[2], h[3], h[4], h[5] = rho[i], theta_hat[i, 0], theta_hat[i, 1], theta_hat[i, 2]
+            h[6], h[7] = out[OUT_ETA_STAR], out[OUT_ETA_STAR + 1]
+            if record_trace:
+                tr = trace[k, i]
+                tr[0] = stamp
+                for j in range(PLANT_STRIDE):
+                    tr[1 + j] = own[j]
+                tr[6], tr[7], tr[8] = out[OUT_TAU], out[OUT_TAU + 1], rho[i]
+                tr[9], tr[10], tr[11] = theta_hat[i, 0], theta_hat[i, 1], theta_hat[i, 2]
+                tr[12] = 1.0 if lost else 0.0
+                tr[13], tr[14] = out[OUT_COMMAND], out[OUT_COMMAND + 1]
+            command[i, 0], command[i, 1] = out[OUT_COMMAND], out[OUT_COMMAND + 1]
+            slot = ring[i, k % slots]
+            slot[0] = t
+            slot[1], slot[2], slot[3] = own[0], own[1], own[2]
+            if controller == KINEMATIC:
+                slot[4], slot[5] = out[OUT_COMMAND], out[OUT_COMMAND + 1]
+                y[base + 3], y[base + 4] = out[OUT_COMMAND], out[OUT_COMMAND + 1]
+            else:
+                slot[4], slot[5] = own[3], own[4]
+            slot[6], slot[7] = out[OUT_ACCEL], out[OUT_ACCEL + 1]
+            if k == 0:
+                first[i, :] = slot
+            rho[i] = out[OUT_RHO_NEXT]
+            if controller == ADAPTIVE:
+                for j in range(3):
+                    theta_hat[i, j] = out[OUT_THETA_HAT_NEXT + j]
+            checks = (rho[i], theta_hat[i, 0], theta_hat[i, 1], theta_hat[i, 2], h[0], h[1])
+            for j in range(len(checks)):
+                if (controller == ADAPTIVE or j == 0 or j > 3) and _bad(checks[j], loop.bound):
+                    return DIVERGED, t, i, PLANT_STRIDE + j
+
+        # The plant moves to the next sample under the held commands.
+        t_next = min((k + 1) * period, t_end)
+        substeps = max(1, int(np.ceil((t_next - t) / SUBSTEP - 1e-9)))
+        step = (t_next - t) / substeps
+        for s in range(substeps):
+            a = t + s * step
+            while cursor[0] < t_out.size and t_out[cursor[0]] < a + step and t_out[cursor[0]] < t_next:
+                o = cursor[0]
+                _rk4(a, y, max(t_out[o] - a, 0.0), fleet, loop, controller, command, k1, k2, k3, k4, work, y_part)
+                states_out[o, :] = y_part
+                held_out[o, :, :] = held
+                cursor[0] += 1
+            _rk4(a, y, step, fleet, loop, controller, command, k1, k2, k3, k4, work, y_new)
+            y[:] = y_new
+        for j in range(y.size):
+            if _bad(y[j], loop.bound):
+                robot = -1 if j < REFERENCE_SIZE else (j - REFERENCE_SIZE) // PLANT_STRIDE
+                field = j if j < REFERENCE_SIZE else (j - REFERENCE_SIZE) % PLANT_STRIDE
+                return DIVERGED, t_next, robot, field
+    return FINISHED, min(k_stop * period, t_end), -1, -1
+
+
+def noise_streams(scenario: Scenario) -> list[tuple[np.random.Generator, np.random.Generator]]:
+    """Per robot, the generators of its odometry noise and of its message losses, spawned from
+    ``[robot_loop.noise] seed`` with ``SeedSequence.spawn``: the same seed gives the same run."""
+    children = np.random.SeedSequence(scenario.robot_loop.noise.seed).spawn(len(scenario.robots))
+    return [tuple(np.random.default_rng(stream) for stream in child.spawn(2)) for child in children]
+
+
+def run_loop(scenario: Scenario, record_trace: bool = False) -> SampledRun:
+    """Run the sampled-data loop of a scenario that has a ``[robot_loop]`` table."""
+    fleet = fleet_arrays(scenario)
+    loop = loop_arrays(scenario)
+    settings = scenario.robot_loop
+    robots = scenario.robots
+    n = len(robots)
+    y = np.zeros(REFERENCE_SIZE + PLANT_STRIDE * n)
+    y[:REFERENCE_SIZE] = scenario.reference.start
+    for i, robot in enumerate(robots):
+        b = REFERENCE_SIZE + PLANT_STRIDE * i
+        y[b : b + PLANT_STRIDE] = (
+            robot.initial.x, robot.initial.y, robot.initial.theta, robot.initial.v, robot.initial.omega
+        )  # fmt: skip
+    rho = np.array([robot.rho0 for robot in robots], dtype=float)
+    theta_hat = np.array([robot.estimate0 for robot in robots], dtype=float)
+    if fleet.controller != ADAPTIVE:
+        theta_hat[:] = np.nan
+    command = np.zeros((n, 2))
+    held = np.zeros((n, HELD_COLUMNS))
+    ring = np.zeros((n, loop.delay + 1, MESSAGE_SIZE))
+    first = np.zeros((n, MESSAGE_SIZE))
+    received = np.zeros((n, MESSAGE_SIZE))
+    previous = np.zeros((n, MESSAGE_SIZE))
+    count = np.zeros(n, dtype=np.int64)
+    t_out = scenario.sample_times
+    cursor = np.zeros(1, dtype=np.int64)
+    states_out = np.empty((t_out.size, y.size))
+    held_out = np.empty((t_out.size, n, HELD_COLUMNS))
+    total = sample_count(scenario.duration, loop.period)
+    trace = np.zeros((total if record_trace else 0, n, TRACE_COLUMNS))
+    noise_std = settings.noise
+    scale = np.array([noise_std.position_std] * 2 + [noise_std.heading_std] + [noise_std.velocity_std] * 2)
+    noisy = bool(np.any(scale > 0.0))
+    streams = noise_streams(scenario) if (noisy or loop.loss > 0.0) else []
+    noise = np.zeros((min(CHUNK, total), n, PLANT_STRIDE))
+    uniform = np.ones((min(CHUNK, total), n))
+    status, t_stop, bad_robot, bad_field = FINISHED, scenario.duration, -1, -1
+    start = time.perf_counter()
+    for k_first in range(0, total, CHUNK):
+        k_stop = min(k_first + CHUNK, total)
+        rows = k_stop - k_first
+        for i, (noise_rng, loss_rng) in enumerate(streams):
+            if noisy:
+                noise[:rows, i, :] = noise_rng.standard_normal((rows, PLANT_STRIDE)) * scale
+            if loop.loss > 0.0:
+                uniform[:rows, i] = loss_rng.random(rows)
+        status, t_stop, bad_robot, bad_field = run_samples(
+            fleet, loop, k_first, k_stop, float(scenario.duration), y, rho, theta_hat, command, held, ring,
+            first, received, previous, count, noise, uniform, t_out, cursor, states_out, held_out, trace,
+            record_trace,
+        )  # fmt: skip
+        if status != FINISHED:
+            break
+    if status == FINISHED:  # the samples at the very end of the run
+        while cursor[0] < t_out.size:
+            states_out[cursor[0]] = y
+            held_out[cursor[0]] = held
+            cursor[0] += 1
+    wall = time.perf_counter() - start
+    taken = int(cursor[0])
+    samples = total if status == FINISHED else int(round(t_stop / loop.period)) + 1
+    if bad_field < 0:
+        field = ""
+    elif bad_robot < 0:
+        field = REFERENCE_FIELDS[bad_field]
+    else:
+        field = (*PLANT_FIELDS, *CONTROLLER_FIELDS)[bad_field]
+    return SampledRun(
+        times=t_out[:taken].copy(),
+        states=states_out[:taken],
+        held=held_out[:taken],
+        status=status,
+        t_stop=float(t_stop),
+        bad_robot=int(bad_robot),
+        bad_field=field,
+        samples=samples,
+        trace=trace[: min(samples, total)] if record_trace else None,
+        wall_s=wall,
+    )
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _true_errors(states, parents, offsets):
+    """``e`` (5) of every robot at every output sample from the true poses, shape (S, N, 3)."""
+    samples, n = states.shape[0], parents.size
+    e = np.empty((samples, n, 3))
+    for s in range(samples):
+        y = states[s]
+        for i in range(n):
+            b = REFERENCE_SIZE + PLANT_STRIDE * i
+            lb = 0 if parents[i] < 0 else REFERENCE_SIZE + PLANT_STRIDE * parents[i]
+            e[s, i, 0], e[s, i, 1], e[s, i, 2] = control.formation_error(
+                y[b], y[b + 1], y[b + 2], y[lb], y[lb + 1], y[lb + 2], offsets[i, 0], offsets[i, 1]
+            )
+    return e
+
+
+def failure_message(scenario: Scenario, run: SampledRun) -> str:
+    """One line saying when and where the sampled loop diverged."""
+    if run.status == FINISHED:
+        return ""
+    if run.bad_robot < 0:
+        where = f"the reference's {run.bad_field}"
+    else:
+        where = f"robot '{scenario.robots[run.bad_robot].name}' ({run.bad_field})"
+    bound = scenario.solver.divergence_bound
+    return (
+        f"diverged at t = {run.t_stop:.6g} s (sampled loop at {scenario.robot_loop.rate_hz:g} Hz): "
+        f"{where} is not finite or exceeds {bound:g}"
+    )
+
+
+def robot_loop_meta(scenario: Scenario) -> dict:
+    """The ``[robot_loop]`` settings as stored in ``meta.robot_loop`` of ``results.npz``."""
+    loop = scenario.robot_loop
+    return {
+        "rate_hz": loop.rate_hz,
+        "torque_limit": loop.torque_limit,
+        "leader_acceleration": loop.leader_acceleration,
+        "delay_samples": loop.delay_samples,
+        "loss": loop.loss,
+        "noise": {
+            "seed": loop.noise.seed,
+            "position_std": loop.noise.position_std,
+            "heading_std": loop.noise.heading_std,
+            "velocity_std": loop.noise.velocity_std,
+        },
+        "estimate_bounds": None if loop.estimate_bounds is None else [list(pair) for pair in loop.estimate_bounds],
+        "adaptation": loop.adaptation,
+        "nominal_params": [list(robot.nominal_params.as_array()) for robot in scenario.robots],
+    }
+
+
+def sampled_result(scenario: Scenario, run: SampledRun) -> Result:
+    """The results contract of a sampled run: plant states at the output times, held torques, the
+    controllers' ``ρ`` and ``Θ̂`` in effect, ``e`` from the true poses, ``η̃ = η - η*_k``."""
+    states, held = run.states, run.held
+    n = len(scenario.robots)
+    blocks = states[:, REFERENCE_SIZE:].reshape(states.shape[0], n, PLANT_STRIDE)
+    velocities = evaluate_signals(signal_bank(scenario.reference, scenario.excitation.p), run.times)
+    reference = np.column_stack([states[:, :REFERENCE_SIZE], velocities[:, 0, 0], velocities[:, 1, 0]])
+    controller = CONTROLLER_CODES[scenario.controller]
+    return Result(
+        scenario_name=scenario.name,
+        controller=scenario.controller,
+        t=run.times,
+        names=np.array(scenario.names, dtype=str),
+        leaders=np.array([robot.leader for robot in scenario.robots], dtype=str),
+        x=blocks[:, :, 0].copy(),
+        y=blocks[:, :, 1].copy(),
+        theta=blocks[:, :, 2].copy(),
+        v=blocks[:, :, 3].copy(),
+        omega=blocks[:, :, 4].copy(),
+        rho=held[:, :, 2].copy(),
+        e=_true_errors(states, scenario.tree.parents, np.array([r.offset for r in scenario.robots], dtype=float)),
+        eta_tilde=blocks[:, :, 3:5] - held[:, :, 6:8],
+        tau=held[:, :, 0:2].copy(),
+        theta_hat=held[:, :, 3:6].copy() if controller == ADAPTIVE else np.full((run.times.size, n, 3), np.nan),
+        reference=reference,
+        params=np.array([robot.params.as_array() for robot in scenario.robots], dtype=float),
+        status="finished" if run.status == FINISHED else "diverged",
+        message=failure_message(scenario, run),
+        solver={
+            "engine": "sampled",
+            "method": f"RK4, substeps <= {SUBSTEP:g} s between samples",
+            "rtol": scenario.solver.rtol,
+            "atol": scenario.solver.atol,
+            "samples": int(run.samples),
+            "wall_s": float(run.wall_s),
+        },
+        robot_loop=robot_loop_meta(scenario),
+    )
+
+
+def simulate_sampled(scenario: Scenario) -> Result:
+    """Simulate a scenario with a ``[robot_loop]`` table through the sampled-data loop."""
+    return sampled_result(scenario, run_loop(scenario))
