@@ -1,0 +1,249 @@
+"""The formation controller as one robot's own control loop calls it, one sample at a time.
+
+::
+
+    ctrl = FormationController.from_scenario(scenario, "R2")
+    tau = ctrl.step(t, own=RobotState(x, y, theta, v, omega), leader=LeaderMessage(...))
+    publish(ctrl.message())  # what this robot sends its own followers
+
+Every call runs the discrete-time law of :mod:`leaderfollower.core.discrete` (the compiled laws of
+:mod:`leaderfollower.core.control`, the same code the simulator's sampled-data loop calls); the
+object only keeps the controller's own state (``ρ`` and, for the adaptive law, ``Θ̂``) and the last
+leader messages. It imports NumPy, Numba and the package's ``core`` and ``signals`` only: no
+Matplotlib, no SciPy integrator, no scenario files, so a ROS 2 node or a microcontroller bridge can
+import it alone (docs/robot-loop.md).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from leaderfollower.core.discrete import (
+    ADAPTATION_CODES,
+    OUT_ACCEL,
+    OUT_COLUMNS,
+    OUT_COMMAND,
+    OUT_E,
+    OUT_ETA_STAR,
+    OUT_RHO_NEXT,
+    OUT_TAU,
+    OUT_THETA_HAT_NEXT,
+    sample_update,
+)
+from leaderfollower.core.layout import ADAPTIVE, CONTROLLER_CODES, KINEMATIC
+from leaderfollower.signals.expressions import compile_expression, evaluate_bank, pack_signals
+
+GAIN_NAMES = ("kx", "ky", "ktheta", "kd", "gamma")
+PARAM_NAMES = ("m1", "m2", "c")
+
+
+@dataclass(frozen=True)
+class RobotState:
+    """What a robot measures of itself: pose (m, rad) and velocities ``v`` (m/s), ``ω`` (rad/s)."""
+
+    x: float
+    y: float
+    theta: float
+    v: float = 0.0
+    omega: float = 0.0
+
+
+@dataclass(frozen=True)
+class LeaderMessage:
+    """What a leader sends its followers at one of its samples.
+
+    ``t`` is the leader's time stamp; ``v_dot, omega_dot`` its acceleration, or None when it does
+    not send one (the follower then estimates it from the last two messages).
+    """
+
+    t: float
+    x: float
+    y: float
+    theta: float
+    v: float
+    omega: float
+    v_dot: float | None = None
+    omega_dot: float | None = None
+
+
+def _numbers(values: Mapping[str, float] | Sequence[float], names: tuple[str, ...], what: str) -> np.ndarray:
+    if isinstance(values, Mapping):
+        values = [values[name] for name in names]
+    array = np.array(values, dtype=float)
+    if array.shape != (len(names),) or not np.all(np.isfinite(array)):
+        raise ValueError(f"{what}: expected {len(names)} finite numbers ({', '.join(names)}), got {values!r}")
+    return array
+
+
+class FormationController:
+    """One robot's formation controller: kinematic (Prop. 3), known-parameter (22) or adaptive (24).
+
+    ``params`` is what the controller believes (``m1, m2, c``): the known-parameter law uses it,
+    and every law uses it for the acceleration it sends in :meth:`message`. ``rate_hz`` fixes the
+    period ``T`` of the updates of ``ρ`` and ``Θ̂``. ``p`` is the excitation ``p(t)`` of (10b).
+    """
+
+    def __init__(
+        self,
+        kind: str,
+        gains: Mapping[str, float] | Sequence[float],
+        params: Mapping[str, float] | Sequence[float],
+        offset: Sequence[float],
+        rate_hz: float,
+        *,
+        p: str = "20*sin(0.5*t)",
+        F_threshold: float = 0.1,
+        rho0: float = 1.0,
+        estimate0: Sequence[float] = (0.0, 0.0, 0.0),
+        B: Sequence[Sequence[float]] = ((1.0, 0.0), (0.0, 1.0)),
+        torque_limit: float | None = None,
+        leader_acceleration: str = "message",
+        estimate_bounds: Sequence[Sequence[float]] | None = None,
+        adaptation: str = "euler",
+    ) -> None:
+        if kind not in CONTROLLER_CODES:
+            raise ValueError(f"kind: expected one of {', '.join(CONTROLLER_CODES)}, got {kind!r}")
+        if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"rate_hz: expected a positive number, got {rate_hz!r}")
+        if torque_limit is not None and not (math.isfinite(torque_limit) and torque_limit > 0):
+            raise ValueError(f"torque_limit: expected a positive number or None, got {torque_limit!r}")
+        if leader_acceleration not in ("message", "estimate"):
+            raise ValueError(f"leader_acceleration: expected message or estimate, got {leader_acceleration!r}")
+        if adaptation not in ADAPTATION_CODES:
+            raise ValueError(f"adaptation: expected one of {', '.join(ADAPTATION_CODES)}, got {adaptation!r}")
+        self.kind = kind
+        self.code = CONTROLLER_CODES[kind]
+        self.gains = _numbers(gains, GAIN_NAMES, "gains")
+        self.params = _numbers(params, PARAM_NAMES, "params")
+        self.offset = _numbers(offset, ("d_x", "d_y"), "offset")
+        self.period = 1.0 / float(rate_hz)
+        self.b = np.array(B, dtype=float).reshape(2, 2)
+        self.b_inverse = np.linalg.inv(self.b)
+        self.f_threshold = float(F_threshold)
+        self.torque_limit = math.inf if torque_limit is None else float(torque_limit)
+        self.leader_acceleration = leader_acceleration
+        self.adaptation = ADAPTATION_CODES[adaptation]
+        bounds = np.array(estimate_bounds, dtype=float) if estimate_bounds is not None else None
+        self.low = np.full(3, -np.inf) if bounds is None else bounds[:, 0].copy()
+        self.high = np.full(3, np.inf) if bounds is None else bounds[:, 1].copy()
+        self._p = pack_signals([compile_expression(p)])
+        self.rho = float(rho0)
+        self.theta_hat = _numbers(estimate0, PARAM_NAMES, "estimate0") if self.code == ADAPTIVE else None
+        self._received: list[LeaderMessage] = []  # the last two distinct messages, oldest first
+        self._out = np.zeros(OUT_COLUMNS)
+        self._last: tuple[float, RobotState] | None = None
+
+    @classmethod
+    def from_scenario(cls, scenario: Any, name: str, rate_hz: float | None = None) -> FormationController:
+        """The controller of robot ``name`` of a scenario (its gains, nominal parameters, offset,
+        ``rho0``, ``estimate0``, B, the scenario's ``p`` and ``[robot_loop]`` settings)."""
+        robots = {robot.name: robot for robot in scenario.robots}
+        if name not in robots:
+            raise ValueError(f"no robot named {name!r} in scenario {scenario.name!r}")
+        robot = robots[name]
+        loop = scenario.robot_loop
+        if rate_hz is None:
+            if loop is None:
+                raise ValueError("rate_hz: the scenario has no [robot_loop] table; give the rate")
+            rate_hz = loop.rate_hz
+        settings = {}
+        if loop is not None:
+            settings = {
+                "torque_limit": loop.torque_limit,
+                "leader_acceleration": loop.leader_acceleration,
+                "estimate_bounds": loop.estimate_bounds,
+                "adaptation": loop.adaptation,
+            }
+        nominal = getattr(robot, "nominal_params", None) or robot.params
+        return cls(
+            scenario.controller,
+            robot.gains.as_array(),
+            nominal.as_array(),
+            robot.offset,
+            rate_hz,
+            p=scenario.excitation.p,
+            F_threshold=scenario.excitation.F_threshold,
+            rho0=robot.rho0,
+            estimate0=robot.estimate0,
+            B=robot.B,
+            **settings,
+        )
+
+    def _leader_row(self, leader: LeaderMessage) -> np.ndarray:
+        """``(x_l, y_l, θ_l, v_l, ω_l, v̇_l, ω̇_l)`` from the newest message and the one before."""
+        if not self._received or leader.t != self._received[-1].t:
+            self._received = [*self._received[-1:], leader]
+        if self.leader_acceleration == "message" and leader.v_dot is not None and leader.omega_dot is not None:
+            v_dot, omega_dot = leader.v_dot, leader.omega_dot
+        elif len(self._received) == 2:
+            older, newer = self._received
+            gap = newer.t - older.t
+            v_dot, omega_dot = (newer.v - older.v) / gap, (newer.omega - older.omega) / gap
+        else:
+            v_dot = omega_dot = 0.0
+        return np.array([leader.x, leader.y, leader.theta, leader.v, leader.omega, v_dot, omega_dot])
+
+    def step(self, t: float, own: RobotState, leader: LeaderMessage) -> tuple[float, float]:
+        """One sample at time ``t``: the wheel torques ``(τ1, τ2)`` to hold until the next sample
+        (clipped to the torque limit), or for the kinematic controller the velocity command
+        ``(v*, ω*)``. Updates ``ρ`` and ``Θ̂`` for the next sample."""
+        p, p_dot = evaluate_bank(self._p, 0, float(t))
+        own_row = np.array([own.x, own.y, own.theta, own.v, own.omega], dtype=float)
+        theta_hat = self.theta_hat if self.theta_hat is not None else np.zeros(3)
+        out = self._out
+        sample_update(
+            self.code,
+            own_row,
+            self._leader_row(leader),
+            float(self.offset[0]),
+            float(self.offset[1]),
+            self.rho,
+            theta_hat,
+            self.params,
+            self.gains,
+            self.b,
+            self.b_inverse,
+            float(p),
+            float(p_dot),
+            self.f_threshold,
+            self.period,
+            self.torque_limit,
+            self.adaptation,
+            self.low,
+            self.high,
+            out,
+        )
+        self.rho = float(out[OUT_RHO_NEXT])
+        if self.theta_hat is not None:
+            self.theta_hat = out[OUT_THETA_HAT_NEXT : OUT_THETA_HAT_NEXT + 3].copy()
+        self._last = (float(t), own)
+        if self.code == KINEMATIC:
+            return float(out[OUT_COMMAND]), float(out[OUT_COMMAND + 1])
+        return float(out[OUT_TAU]), float(out[OUT_TAU + 1])
+
+    @property
+    def error(self) -> tuple[float, float, float]:
+        """``(e_θ, e_x, e_y)`` (5) at the last sample."""
+        return float(self._out[OUT_E]), float(self._out[OUT_E + 1]), float(self._out[OUT_E + 2])
+
+    @property
+    def virtual_velocities(self) -> tuple[float, float]:
+        """``(v*, ω*)`` (10) at the last sample."""
+        return float(self._out[OUT_ETA_STAR]), float(self._out[OUT_ETA_STAR + 1])
+
+    def message(self) -> LeaderMessage:
+        """The message this robot sends its followers after its last :meth:`step`: its measured
+        pose and velocities (the kinematic robot: its new velocity command) and its acceleration
+        ``M⁻¹(B τ - C(ω) η)`` by its own model (the kinematic robot: ``η̇*``)."""
+        if self._last is None:
+            raise RuntimeError("message(): call step() first")
+        t, own = self._last
+        v, omega = (own.v, own.omega) if self.code != KINEMATIC else self.virtual_velocities
+        return LeaderMessage(
+            t, own.x, own.y, own.theta, v, omega, float(self._out[OUT_ACCEL]), float(self._out[OUT_ACCEL + 1])
+        )
