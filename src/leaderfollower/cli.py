@@ -1,4 +1,4 @@
-"""The ``leaderfollower`` command: run a scenario, reproduce the paper, run a Monte-Carlo study.
+"""The ``leaderfollower`` command: run a scenario, reproduce the paper, run a Monte-Carlo or a robustness study.
 
 Exit codes: 0 success; 2 bad input (unreadable file, schema or value error, an --out that cannot be
 written: one line on stderr and nothing written); 3 numerical failure (divergence, step-size
@@ -127,6 +127,39 @@ def command_montecarlo(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def command_robustness(args: argparse.Namespace) -> int:
+    from leaderfollower.scenario.toml import load_scenario  # noqa: PLC0415
+    from leaderfollower.studies.robustness import FACTORS, robustness  # noqa: PLC0415
+    from leaderfollower.views.report import write_index  # noqa: PLC0415
+    from leaderfollower.views.robustness import robustness_figures  # noqa: PLC0415
+
+    scenario = load_scenario(args.scenario)
+    factors = list(FACTORS) if args.factors is None else [name.strip() for name in args.factors.split(",")]
+    for name in factors:
+        if name not in FACTORS:
+            raise InputError(f"--factors: unknown factor {name!r} (expected some of {', '.join(FACTORS)})")
+    if args.duration is not None and not args.duration > 0:
+        raise InputError(f"--duration: expected a positive number of seconds, got {args.duration}")
+    out = _output_dir(args.out)
+    bar = None
+    if not args.no_progress:
+        from tqdm import tqdm  # noqa: PLC0415
+
+        bar = tqdm(total=sum(2 * len(FACTORS[name]) for name in factors), unit="run", file=sys.stderr)
+    study = robustness(scenario, factors, args.duration, on_run=(lambda done, total: bar.update(1)) if bar else None)
+    if bar is not None:
+        bar.close()
+    out.mkdir(parents=True, exist_ok=True)
+    study.write_csv(out / "robustness.csv")
+    figures = robustness_figures(study, out)
+    write_index(out, figures, {}, title=f"Robustness of the sampled-data loop: {scenario.name}")
+    print(f"{len(study.rows)} of {study.planned} runs; wrote {out / 'robustness.csv'} and {len(figures)} figures")
+    if study.interrupted:
+        print("leaderfollower: interrupted; wrote the runs finished so far", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="leaderfollower",
@@ -169,6 +202,20 @@ def build_parser() -> argparse.ArgumentParser:
     montecarlo.add_argument("--out", type=Path, required=True, help="output folder")
     montecarlo.add_argument("--no-progress", action="store_true", help="no progress bar")
     montecarlo.set_defaults(handler=command_montecarlo)
+
+    robust = commands.add_parser(
+        "robustness",
+        help="the sampled-data loop, one factor at a time",
+        description="Vary the controller rate, message delay, position noise, torque limit and nominal-parameter "
+        "error one at a time around the scenario's [robot_loop], for the known-parameter and adaptive laws; "
+        "write robustness.csv, one figure per factor and index.html into --out.",
+    )
+    robust.add_argument("scenario", type=Path, help="scenario file (TOML)")
+    robust.add_argument("--out", type=Path, required=True, help="output folder")
+    robust.add_argument("--factors", default=None, help="comma-separated subset of the factors (default: all)")
+    robust.add_argument("--duration", type=float, default=None, help="override the scenario's duration (s)")
+    robust.add_argument("--no-progress", action="store_true", help="no progress bar")
+    robust.set_defaults(handler=command_robustness)
     return parser
 
 
