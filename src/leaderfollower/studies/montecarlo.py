@@ -157,6 +157,8 @@ class _RunContext:
 
     def row(self, run: int) -> dict[str, Any]:
         """Simulate run ``run`` and return its row of the study's table."""
+        if self.scenario.robot_loop is not None:
+            return self.sampled_row(run)
         scenario, layout, solver = self.scenario, self.layout, self.scenario.solver
         y0 = self.nominal.copy()
         blocks = layout.blocks(y0)
@@ -184,6 +186,24 @@ class _RunContext:
             "t_stop": float(trajectory.t_stop),
             "initial_distance": float(values["initial_distance"]),
             "message": failure_message(scenario, layout, trajectory),
+        }
+        for i, name in enumerate(self.names):
+            for key in self.per_robot:
+                row[f"{name}_{key}"] = float(values[key][i])
+        return row
+
+    def sampled_row(self, run: int) -> dict[str, Any]:
+        """The row of run ``run`` of a scenario with a ``[robot_loop]``: its sampled-data loop."""
+        result = simulate(run_scenario(self.scenario, self.spec, run))
+        values = result.outcome()
+        poses = initial_conditions(self.scenario, self.spec, run)
+        values.update(x0=poses[:, 0], y0=poses[:, 1], theta0=poses[:, 2])
+        row: dict[str, Any] = {
+            "run": run,
+            "status": RUN_STATUS[result.status],
+            "t_stop": float(result.t[-1]),
+            "initial_distance": float(values["initial_distance"]),
+            "message": result.message,
         }
         for i, name in enumerate(self.names):
             for key in self.per_robot:
