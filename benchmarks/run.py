@@ -7,6 +7,8 @@
    controller, with all cores against one.
 3. scaling in N: wall time of one vector-field evaluation per robot at N = 4 ... 1000, relative
    to N = 64.
+4. the sampled-data loop of a [robot_loop] scenario at 100 and 1000 Hz against the continuous run
+   of the same scenario (100 s, 4 robots).
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from leaderfollower.core.closedloop import (
 )
 from leaderfollower.engine.fleet import fleet_arrays, initial_state
 from leaderfollower.scenario.bundled import bundled_scenario
-from leaderfollower.scenario.types import InitialState, MonteCarlo, Robot, Solver
+from leaderfollower.scenario.types import InitialState, MonteCarlo, Robot, RobotLoop, Solver
 from leaderfollower.studies.montecarlo import montecarlo
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
@@ -182,10 +184,31 @@ def scaling() -> None:
     print(f"   spread from N = 64 on: {flat:.2f}x   (target <= 1.3x)")
 
 
+def sampled_loop() -> None:
+    print("4. sampled-data loop ([robot_loop], engine/sampled.py) against the continuous run, 100 s, 4 robots")
+    for name, extra in (("paper-pe-dynamic", {}), ("paper-pe-adaptive", {"adaptation": "normalized"})):
+        scenario = paper(name, 1e-8, 1e-10)
+        for rate in (100.0, 1000.0):
+            sampled = dataclasses.replace(scenario, robot_loop=RobotLoop(rate_hz=rate, **extra))
+            lf.simulate(scenario), lf.simulate(sampled)  # compile / load the cache
+            best = {"continuous": np.inf, "sampled": np.inf}
+            for _ in range(REPEATS):  # interleaved, best of each
+                for label, run in (("continuous", scenario), ("sampled", sampled)):
+                    start = time.perf_counter()
+                    result = lf.simulate(run)
+                    best[label] = min(best[label], time.perf_counter() - start)
+                    assert result.ok, result.message
+            print(
+                f"   {name:18s} {rate:6.0f} Hz  sampled {best['sampled'] * 1e3:7.1f} ms, continuous "
+                f"{best['continuous'] * 1e3:7.1f} ms: {best['sampled'] / best['continuous']:.2f}x"
+                f"{'   (target <= 3x)' if rate == 100.0 else ''}"
+            )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", type=int, default=200, help="runs per Monte-Carlo measurement")
-    parser.add_argument("--only", choices=("single", "throughput", "scaling"), default=None)
+    parser.add_argument("--only", choices=("single", "throughput", "scaling", "sampled"), default=None)
     args = parser.parse_args()
     if args.only in (None, "single"):
         single_run()
@@ -193,6 +216,8 @@ def main() -> None:
         throughput(args.runs)
     if args.only in (None, "scaling"):
         scaling()
+    if args.only in (None, "sampled"):
+        sampled_loop()
 
 
 if __name__ == "__main__":

@@ -52,7 +52,7 @@ def plain_sampled_loop(
     duration: float,
     torque_limit: float | None,
     delay: int,
-    substep: float = 1e-3,
+    substep: float = 5e-3,
     normalized: bool = False,
     bounds: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:

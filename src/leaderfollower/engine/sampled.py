@@ -48,7 +48,7 @@ from leaderfollower.scenario.types import Scenario
 from leaderfollower.signals.expressions import eval_signal
 from leaderfollower.signals.reference import SIGNAL_OMEGA, SIGNAL_P, SIGNAL_V, evaluate_signals, signal_bank
 
-SUBSTEP = 1e-3
+SUBSTEP = 5e-3
 """Largest Runge-Kutta step of the plant between two samples, in seconds."""
 CHUNK = 2048
 """Samples per call of the compiled loop (noise for one chunk is drawn at a time)."""
@@ -121,10 +121,18 @@ def sample_count(duration: float, period: float) -> int:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _plant_rhs(t, y, fleet, loop, controller, command, dy):
-    """``ẏ`` of the plant under held commands: reference vehicle (4) and every robot's (1)-(3)."""
-    v_r, _ = eval_signal(fleet.ops, fleet.consts, fleet.start, SIGNAL_V, t, fleet.breaks, fleet.coeffs, fleet.stack)
-    w_r, _ = eval_signal(fleet.ops, fleet.consts, fleet.start, SIGNAL_OMEGA, t, fleet.breaks, fleet.coeffs, fleet.stack)
+def _reference_velocities(t, fleet):
+    """``v_r(t), ω_r(t)`` of eq (4)."""
+    ops, consts, start, stack = fleet.ops, fleet.consts, fleet.start, fleet.stack
+    v_r, _ = eval_signal(ops, consts, start, SIGNAL_V, t, fleet.breaks, fleet.coeffs, stack)
+    w_r, _ = eval_signal(ops, consts, start, SIGNAL_OMEGA, t, fleet.breaks, fleet.coeffs, stack)
+    return v_r, w_r
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _plant_rhs(v_r, w_r, y, fleet, controller, command, dy):
+    """``ẏ`` of the plant under held commands: the reference vehicle (4) at ``v_r, ω_r`` and every
+    robot's (1)-(3)."""
     dy[0], dy[1], dy[2] = model.unicycle_rates(y[2], v_r, w_r)
     for i in range(fleet.parents.size):
         b = REFERENCE_SIZE + PLANT_STRIDE * i
@@ -138,18 +146,22 @@ def _plant_rhs(t, y, fleet, loop, controller, command, dy):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _rk4(t, y, h, fleet, loop, controller, command, k1, k2, k3, k4, work, out):
-    """One classical Runge-Kutta step of size h from (t, y) into ``out``."""
-    _plant_rhs(t, y, fleet, loop, controller, command, k1)
+def _rk4(t, y, h, fleet, controller, command, k1, k2, k3, k4, work, out):
+    """One classical Runge-Kutta step of size h from (t, y) into ``out`` (the reference's velocities
+    evaluated once per stage time)."""
+    v_r, w_r = _reference_velocities(t, fleet)
+    _plant_rhs(v_r, w_r, y, fleet, controller, command, k1)
     for j in range(y.size):
         work[j] = y[j] + 0.5 * h * k1[j]
-    _plant_rhs(t + 0.5 * h, work, fleet, loop, controller, command, k2)
+    v_r, w_r = _reference_velocities(t + 0.5 * h, fleet)
+    _plant_rhs(v_r, w_r, work, fleet, controller, command, k2)
     for j in range(y.size):
         work[j] = y[j] + 0.5 * h * k2[j]
-    _plant_rhs(t + 0.5 * h, work, fleet, loop, controller, command, k3)
+    _plant_rhs(v_r, w_r, work, fleet, controller, command, k3)
     for j in range(y.size):
         work[j] = y[j] + h * k3[j]
-    _plant_rhs(t + h, work, fleet, loop, controller, command, k4)
+    v_r, w_r = _reference_velocities(t + h, fleet)
+    _plant_rhs(v_r, w_r, work, fleet, controller, command, k4)
     for j in range(y.size):
         out[j] = y[j] + h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
 
@@ -302,11 +314,11 @@ def run_samples(
             a = t + s * step
             while cursor[0] < t_out.size and t_out[cursor[0]] < a + step and t_out[cursor[0]] < t_next:
                 o = cursor[0]
-                _rk4(a, y, max(t_out[o] - a, 0.0), fleet, loop, controller, command, k1, k2, k3, k4, work, y_part)
+                _rk4(a, y, max(t_out[o] - a, 0.0), fleet, controller, command, k1, k2, k3, k4, work, y_part)
                 states_out[o, :] = y_part
                 held_out[o, :, :] = held
                 cursor[0] += 1
-            _rk4(a, y, step, fleet, loop, controller, command, k1, k2, k3, k4, work, y_new)
+            _rk4(a, y, step, fleet, controller, command, k1, k2, k3, k4, work, y_new)
             y[:] = y_new
         for j in range(y.size):
             if _bad(y[j], loop.bound):
