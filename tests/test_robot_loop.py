@@ -282,6 +282,45 @@ def test_the_result_file_records_the_robot_loop(paper, tmp_path):
     np.testing.assert_array_equal(loaded.tau, result.tau)
 
 
+def _rates(scenario: lf.Scenario, rates: dict[str, float]) -> lf.Scenario:
+    robots = tuple(dataclasses.replace(r, rate_hz=rates.get(r.name)) for r in scenario.robots)
+    return dataclasses.replace(scenario, robots=robots)
+
+
+def test_per_robot_rates_sample_each_robot_at_its_own_period(paper):
+    rates = {"R1": 100.0, "R2": 50.0, "R3": 100.0, "R4": 25.0}  # the chain R1 -> R2 -> R3 -> R4
+    delay = 1
+    base = with_loop(paper("paper-pe-dynamic"), duration=2.0, rate_hz=100.0, delay_samples=delay, torque_limit=20.0)
+    run = run_loop(_rates(base, rates), record_trace=True)
+    assert run.status == 0
+    trace = run.trace
+    names = base.names
+    for i, robot in enumerate(base.robots):
+        period = 1.0 / rates[robot.name]
+        samples = round(2.0 * rates[robot.name])
+        assert np.isfinite(trace[:samples, i, STAMP]).all() and np.isnan(trace[samples:, i, STAMP]).all()
+        if robot.leader == "reference":
+            continue
+        lead_period = 1.0 / rates[robot.leader]
+        for k in range(samples):
+            newest = math.floor(k * period / lead_period + 1e-9)  # the leader's newest sample at k T
+            assert trace[k, i, STAMP] == max(newest - delay, 0) * lead_period, (robot.name, k)
+    # a robot's held torque changes only at its own samples: R4 (25 Hz) holds for 4 of R1's
+    r4 = names.index("R4")
+    tau = run_loop(_rates(dataclasses.replace(base, output=lf.Output(dt=0.01)), rates)).held[:, r4, 0]
+    at_own_sample = tau[(np.arange(tau.size) // 4) * 4]  # outputs every 0.01 s, R4 samples every 0.04 s
+    np.testing.assert_array_equal(tau, at_own_sample)
+    assert np.unique(tau).size > 20
+    # the same rate given per robot is the same run, bit for bit
+    same = run_loop(_rates(base, dict.fromkeys(rates, 100.0)), record_trace=True)
+    np.testing.assert_array_equal(same.trace, run_loop(base, record_trace=True).trace)
+
+
+def test_a_bad_per_robot_rate_is_bad_input(paper):
+    with pytest.raises(lf.ScenarioError, match="rate_hz"):
+        _rates(paper("paper-pe-dynamic"), {"R2": 0.0})
+
+
 SCENARIO = """
 name = "loop"
 duration = 1.0
@@ -333,3 +372,13 @@ def test_the_run_command_exits_3_when_the_sampled_loop_diverges(tmp_path, capsys
     assert code == 3, err
     assert "diverged at t = 0.0" in err and "robot 'R" in err and err.count("\n") == 1
     assert lf.Result.load(tmp_path / "out" / "results.npz").status == "diverged"
+
+
+def test_a_divergence_at_the_first_sample_keeps_the_initial_state(paper):
+    scenario = with_loop(paper("paper-pe-adaptive"), duration=1.0, rate_hz=100.0)
+    scenario = dataclasses.replace(scenario, solver=dataclasses.replace(scenario.solver, divergence_bound=10.0))
+    result = lf.simulate(scenario)  # the first torques (86 N m) already exceed the bound
+    assert result.status == "diverged" and "t = 0 s" in result.message and "tau_" in result.message
+    assert result.t.tolist() == [0.0]
+    assert result.x[0].tolist() == [r.initial.x for r in scenario.robots]
+    assert result.summary()["status"] == "diverged"

@@ -1,6 +1,7 @@
 """The sampled-data loop of a scenario with a ``[robot_loop]`` table: controllers at a fixed rate.
 
-At each sample ``t_k = k T`` every robot, leaders before followers, reads its odometry (the true
+At each of its samples ``t_k = k T`` (every robot at ``[robot_loop] rate_hz`` or its own ``rate_hz``;
+robots due at the same time sample together, leaders before followers) a robot reads its odometry (the true
 state plus seeded Gaussian noise), takes the newest message of its leader that has arrived
 (``delay_samples`` late, possibly lost), and computes its held torque by the discrete-time law of
 :func:`leaderfollower.core.discrete.sample_update`. Between samples the plant (1)-(3) of every
@@ -12,7 +13,8 @@ is one compiled function, called chunk by chunk so that noise is drawn in bounde
 Messages: a robot's message of sample k is ``(t_k, x, y, θ, v, ω, v̇, ω̇)`` with its *measured* state
 and, in ``"message"`` mode, its own acceleration just after applying its new torque (nominal model);
 the kinematic robot sends its new velocity command and its rate. A follower at sample k uses its
-leader's message of sample ``k - d`` (the one of sample 0 while ``k < d``) unless that reception
+leader's message of sample ``k - d`` (the one of sample 0 while ``k < d``; with rates that differ,
+the message sent ``d`` of the leader's samples before its newest one) unless that reception
 is lost (probability ``loss``, drawn per follower and sample from its own stream; sample 0's message
 is never lost), in which case it keeps the last one received. In ``"estimate"`` mode the leader's
 acceleration is the backward difference of the last two distinct messages received (zero while only
@@ -61,7 +63,7 @@ MESSAGE_SIZE = 8  # t, x, y, θ, v, ω, v̇, ω̇
 HELD_COLUMNS = 8  # τ1, τ2, ρ_k, Θ̂_k (3), v*_k, ω*_k: the controller's values in effect
 TRACE_COLUMNS = 15  # stamp of the leader message used, measured state (5), τ (2), ρ_k, Θ̂_k (3), lost, command (2)
 MESSAGE, ESTIMATE = 0, 1
-FINISHED, DIVERGED = 0, 1
+FINISHED, DIVERGED, CHUNK_DONE = 0, 1, 2
 
 
 class LoopArrays(NamedTuple):
@@ -69,7 +71,7 @@ class LoopArrays(NamedTuple):
 
     nominal: np.ndarray  # (N, 3) m1, m2, c the known-parameter law believes
     b: np.ndarray  # (N, 2, 2)
-    period: float
+    periods: np.ndarray  # (N,) each robot's controller period
     torque_limit: float  # inf: none
     acceleration_mode: int  # MESSAGE | ESTIMATE
     delay: int
@@ -90,8 +92,8 @@ class SampledRun(NamedTuple):
     t_stop: float
     bad_robot: int  # -1: the reference (or none)
     bad_field: str
-    samples: int  # controller samples taken
-    trace: np.ndarray | None  # (samples, N, TRACE_COLUMNS)
+    samples: int  # controller samples taken, all robots
+    trace: np.ndarray | None  # (samples, N, TRACE_COLUMNS) by each robot's own sample index (NaN: none)
     wall_s: float
 
 
@@ -103,7 +105,7 @@ def loop_arrays(scenario: Scenario) -> LoopArrays:
     return LoopArrays(
         nominal=np.array([robot.nominal_params.as_array() for robot in scenario.robots], dtype=float),
         b=np.array([robot.B for robot in scenario.robots], dtype=float),
-        period=float(loop.period),
+        periods=np.array([1.0 / (robot.rate_hz or loop.rate_hz) for robot in scenario.robots], dtype=float),
         torque_limit=np.inf if loop.torque_limit is None else float(loop.torque_limit),
         acceleration_mode=MESSAGE if loop.leader_acceleration == "message" else ESTIMATE,
         delay=int(loop.delay_samples),
@@ -175,8 +177,10 @@ def _bad(value, bound):
 def run_samples(
     fleet: FleetArrays,
     loop: LoopArrays,
-    k_first: int,
-    k_stop: int,
+    totals: np.ndarray,
+    next_k: np.ndarray,
+    base_k: np.ndarray,
+    clock: np.ndarray,
     t_end: float,
     y: np.ndarray,
     rho: np.ndarray,
@@ -197,29 +201,47 @@ def run_samples(
     trace: np.ndarray,
     record_trace: bool,
 ) -> tuple[int, float, int, int]:
-    """Run samples ``k_first .. k_stop - 1``, each followed by the plant's motion to the next.
+    """Run the samples of every robot, in time order, until the run ends or a robot due at the
+    next sample has no noise row left in this chunk (status CHUNK_DONE: the plant waits at that
+    sample for the next call).
 
-    Every array argument is state carried from chunk to chunk and updated in place; ``noise``
-    (chunk, N, 5) holds the scaled odometry noise and ``uniform`` (chunk, N) the loss draws of
-    this chunk. ``cursor[0]`` is the next output sample. Returns ``(status, t_stop, robot, field)``
-    where ``field`` indexes PLANT_FIELDS then CONTROLLER_FIELDS (robot -1: the reference).
+    Robot i takes samples ``k = 0 .. totals[i] - 1`` at ``k T_i``; ``next_k[i]`` is its next one and
+    ``base_k[i]`` the sample of row 0 of ``noise`` (chunk, N, 5) and ``uniform`` (chunk, N). Robots
+    due at the same time sample together, leaders before followers; the plant then moves to the
+    next sample time of any robot (``clock[0]`` is the plant's time). Every array argument is state
+    carried from chunk to chunk and updated in place; ``cursor[0]`` is the next output sample.
+    Returns ``(status, t_stop, robot, field)`` where ``field`` indexes PLANT_FIELDS then
+    CONTROLLER_FIELDS (robot -1: the reference).
     """
     controller = fleet.controller
-    period = loop.period
+    n = fleet.parents.size
     slots = loop.delay + 1
+    rows = noise.shape[0]
     out = np.empty(OUT_COLUMNS)
     own = np.empty(PLANT_STRIDE)
     leader = np.empty(7)
+    due = np.zeros(n, dtype=np.bool_)
     k1, k2, k3, k4 = np.empty(y.size), np.empty(y.size), np.empty(y.size), np.empty(y.size)
     work, y_new, y_part = np.empty(y.size), np.empty(y.size), np.empty(y.size)
-    for k in range(k_first, k_stop):
-        row = k - k_first
-        t = k * period
+    tolerance = 1e-9 * loop.periods.min()
+    while True:
+        t = clock[0]
+        if t >= t_end or not np.any(next_k < totals):
+            return FINISHED, t, -1, -1
+        for i in range(n):
+            due[i] = next_k[i] < totals[i] and abs(next_k[i] * loop.periods[i] - t) <= tolerance
+            if due[i] and next_k[i] - base_k[i] >= rows:
+                return CHUNK_DONE, t, -1, -1
         ops, consts, start, stack = fleet.ops, fleet.consts, fleet.start, fleet.stack
         v_r, v_r_dot = eval_signal(ops, consts, start, SIGNAL_V, t, fleet.breaks, fleet.coeffs, stack)
         w_r, w_r_dot = eval_signal(ops, consts, start, SIGNAL_OMEGA, t, fleet.breaks, fleet.coeffs, stack)
         p, p_dot = eval_signal(ops, consts, start, SIGNAL_P, t, fleet.breaks, fleet.coeffs, stack)
         for i in fleet.order:
+            if not due[i]:
+                continue
+            k = next_k[i]
+            row = k - base_k[i]
+            period = loop.periods[i]
             base = REFERENCE_SIZE + PLANT_STRIDE * i
             for j in range(PLANT_STRIDE):
                 own[j] = y[base + j] + noise[row, i, j]
@@ -230,7 +252,7 @@ def run_samples(
                 leader[3], leader[4], leader[5], leader[6] = v_r, w_r, v_r_dot, w_r_dot
                 stamp = t
             else:
-                sent = k - loop.delay
+                sent = next_k[parent] - 1 - loop.delay  # the leader's newest sample is next_k - 1
                 lost = sent >= 1 and uniform[row, i] < loop.loss
                 if not lost:
                     message = first[parent] if sent <= 0 else ring[parent, sent % slots]
@@ -301,13 +323,17 @@ def run_samples(
             if controller == ADAPTIVE:
                 for j in range(3):
                     theta_hat[i, j] = out[OUT_THETA_HAT_NEXT + j]
+            next_k[i] = k + 1
             checks = (rho[i], theta_hat[i, 0], theta_hat[i, 1], theta_hat[i, 2], h[0], h[1])
             for j in range(len(checks)):
                 if (controller == ADAPTIVE or j == 0 or j > 3) and _bad(checks[j], loop.bound):
                     return DIVERGED, t, i, PLANT_STRIDE + j
 
-        # The plant moves to the next sample under the held commands.
-        t_next = min((k + 1) * period, t_end)
+        # The plant moves to the next sample of any robot under the held commands.
+        t_next = t_end
+        for i in range(n):
+            if next_k[i] < totals[i]:
+                t_next = min(t_next, next_k[i] * loop.periods[i])
         substeps = max(1, int(np.ceil((t_next - t) / SUBSTEP - 1e-9)))
         step = (t_next - t) / substeps
         for s in range(substeps):
@@ -320,12 +346,12 @@ def run_samples(
                 cursor[0] += 1
             _rk4(a, y, step, fleet, controller, command, k1, k2, k3, k4, work, y_new)
             y[:] = y_new
+        clock[0] = t_next
         for j in range(y.size):
             if _bad(y[j], loop.bound):
                 robot = -1 if j < REFERENCE_SIZE else (j - REFERENCE_SIZE) // PLANT_STRIDE
                 field = j if j < REFERENCE_SIZE else (j - REFERENCE_SIZE) % PLANT_STRIDE
                 return DIVERGED, t_next, robot, field
-    return FINISHED, min(k_stop * period, t_end), -1, -1
 
 
 def noise_streams(scenario: Scenario) -> list[tuple[np.random.Generator, np.random.Generator]]:
@@ -364,31 +390,39 @@ def run_loop(scenario: Scenario, record_trace: bool = False) -> SampledRun:
     cursor = np.zeros(1, dtype=np.int64)
     states_out = np.empty((t_out.size, y.size))
     held_out = np.empty((t_out.size, n, HELD_COLUMNS))
-    total = sample_count(scenario.duration, loop.period)
-    trace = np.zeros((total if record_trace else 0, n, TRACE_COLUMNS))
+    totals = np.array([sample_count(scenario.duration, period) for period in loop.periods], dtype=np.int64)
+    next_k = np.zeros(n, dtype=np.int64)
+    base_k = np.zeros(n, dtype=np.int64)
+    clock = np.zeros(1)
+    trace = np.full((int(totals.max()) if record_trace else 0, n, TRACE_COLUMNS), np.nan)
     noise_std = settings.noise
     scale = np.array([noise_std.position_std] * 2 + [noise_std.heading_std] + [noise_std.velocity_std] * 2)
     noisy = bool(np.any(scale > 0.0))
     streams = noise_streams(scenario) if (noisy or loop.loss > 0.0) else []
-    noise = np.zeros((min(CHUNK, total), n, PLANT_STRIDE))
-    uniform = np.ones((min(CHUNK, total), n))
-    status, t_stop, bad_robot, bad_field = FINISHED, scenario.duration, -1, -1
+    chunk = int(min(CHUNK, totals.max()))
+    noise = np.zeros((chunk, n, PLANT_STRIDE))
+    uniform = np.ones((chunk, n))
     start = time.perf_counter()
-    for k_first in range(0, total, CHUNK):
-        k_stop = min(k_first + CHUNK, total)
-        rows = k_stop - k_first
+    while True:
+        base_k[:] = next_k
+        rows = np.minimum(totals - base_k, chunk)
         for i, (noise_rng, loss_rng) in enumerate(streams):
             if noisy:
-                noise[:rows, i, :] = noise_rng.standard_normal((rows, PLANT_STRIDE)) * scale
+                noise[: rows[i], i, :] = noise_rng.standard_normal((rows[i], PLANT_STRIDE)) * scale
             if loop.loss > 0.0:
-                uniform[:rows, i] = loss_rng.random(rows)
+                uniform[: rows[i], i] = loss_rng.random(rows[i])
         status, t_stop, bad_robot, bad_field = run_samples(
-            fleet, loop, k_first, k_stop, float(scenario.duration), y, rho, theta_hat, command, held, ring,
-            first, received, previous, count, noise, uniform, t_out, cursor, states_out, held_out, trace,
-            record_trace,
+            fleet, loop, totals, next_k, base_k, clock, float(scenario.duration), y, rho, theta_hat, command,
+            held, ring, first, received, previous, count, noise, uniform, t_out, cursor, states_out, held_out,
+            trace, record_trace,
         )  # fmt: skip
-        if status != FINISHED:
+        if status != CHUNK_DONE:
             break
+    if status != FINISHED:  # the plant is at t_stop: an output sample there is what was computed
+        while cursor[0] < t_out.size and t_out[cursor[0]] <= t_stop:
+            states_out[cursor[0]] = y
+            held_out[cursor[0]] = held
+            cursor[0] += 1
     if status == FINISHED:  # the samples at the very end of the run
         while cursor[0] < t_out.size:
             states_out[cursor[0]] = y
@@ -396,7 +430,7 @@ def run_loop(scenario: Scenario, record_trace: bool = False) -> SampledRun:
             cursor[0] += 1
     wall = time.perf_counter() - start
     taken = int(cursor[0])
-    samples = total if status == FINISHED else int(round(t_stop / loop.period)) + 1
+    samples = int(next_k.sum())
     if bad_field < 0:
         field = ""
     elif bad_robot < 0:
@@ -412,7 +446,7 @@ def run_loop(scenario: Scenario, record_trace: bool = False) -> SampledRun:
         bad_robot=int(bad_robot),
         bad_field=field,
         samples=samples,
-        trace=trace[: min(samples, total)] if record_trace else None,
+        trace=trace[: int(next_k.max())] if record_trace else None,
         wall_s=wall,
     )
 
@@ -442,9 +476,11 @@ def failure_message(scenario: Scenario, run: SampledRun) -> str:
     else:
         where = f"robot '{scenario.robots[run.bad_robot].name}' ({run.bad_field})"
     bound = scenario.solver.divergence_bound
+    rate = scenario.robot_loop.rate_hz
+    if run.bad_robot >= 0:
+        rate = scenario.robots[run.bad_robot].rate_hz or rate
     return (
-        f"diverged at t = {run.t_stop:.6g} s (sampled loop at {scenario.robot_loop.rate_hz:g} Hz): "
-        f"{where} is not finite or exceeds {bound:g}"
+        f"diverged at t = {run.t_stop:.6g} s (sampled loop at {rate:g} Hz): {where} is not finite or exceeds {bound:g}"
     )
 
 
@@ -466,6 +502,7 @@ def robot_loop_meta(scenario: Scenario) -> dict:
         "estimate_bounds": None if loop.estimate_bounds is None else [list(pair) for pair in loop.estimate_bounds],
         "adaptation": loop.adaptation,
         "nominal_params": [list(robot.nominal_params.as_array()) for robot in scenario.robots],
+        "robot_rates_hz": [robot.rate_hz or loop.rate_hz for robot in scenario.robots],
     }
 
 

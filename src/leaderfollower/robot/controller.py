@@ -148,9 +148,9 @@ class FormationController:
         robot = robots[name]
         loop = scenario.robot_loop
         if rate_hz is None:
-            if loop is None:
-                raise ValueError("rate_hz: the scenario has no [robot_loop] table; give the rate")
-            rate_hz = loop.rate_hz
+            rate_hz = getattr(robot, "rate_hz", None) or (loop.rate_hz if loop is not None else None)
+        if rate_hz is None:
+            raise ValueError("rate_hz: the scenario has no [robot_loop] table; give the rate")
         settings = {}
         if loop is not None:
             settings = {

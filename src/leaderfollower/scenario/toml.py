@@ -73,7 +73,9 @@ REFERENCE_KEYS = {
     "setpoint": (),
     "table": ("file",),
 }
-ROBOT_KEYS = ("name", "leader", "offset", "initial", "params", "gains", "estimate0", "B", "rho0", "nominal_params")
+ROBOT_KEYS = (
+    "name", "leader", "offset", "initial", "params", "gains", "estimate0", "B", "rho0", "nominal_params", "rate_hz"
+)  # fmt: skip
 DEFAULT_KEYS = ("params", "gains", "estimate0", "B", "rho0", "nominal_params")
 ROBOT_LOOP_KEYS = (
     "rate_hz",
@@ -392,7 +394,7 @@ def _build_robot(
     """A Robot from merged, type-checked fields; errors are reported under ``path``."""
     params = _make(Params, _join(path, "params"), **fields.get("params", {}))
     gains = _make(Gains, _join(path, "gains"), **fields.get("gains", {}))
-    extra = {key: fields[key] for key in ("estimate0", "B", "rho0") if key in fields}
+    extra = {key: fields[key] for key in ("estimate0", "B", "rho0", "rate_hz") if key in fields}
     if "nominal_params" in fields:  # keys not given are the robot's true params
         nominal = {**fields.get("params", {}), **fields["nominal_params"]}
         extra["nominal_params"] = _make(Params, _join(path, "nominal_params"), **nominal)
@@ -442,6 +444,8 @@ def _robots(data: Mapping[str, Any], defaults: Mapping[str, Any]) -> tuple[Robot
         if "offset" in table:
             offset["offset"] = _numbers(table["offset"], f"{path}.offset", 2)
         own = _robot_fields(table, path)
+        if "rate_hz" in table:
+            own["rate_hz"] = _number(table["rate_hz"], f"{path}.rate_hz")
         fields = dict(defaults)
         for key, value in own.items():
             if key in ("params", "gains", "nominal_params"):

@@ -235,6 +235,7 @@ class Robot:
     B: Matrix2 = ((1.0, 0.0), (0.0, 1.0))
     rho0: float = 1.0
     nominal_params: Params | None = None  # what the known-parameter law believes (None: params)
+    rate_hz: float | None = None  # this robot's controller rate in a [robot_loop] (None: the loop's)
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.strip():
@@ -253,6 +254,8 @@ class Robot:
         if abs(np.linalg.det(b)) <= 1e-12 * max(1.0, float(np.abs(b).max()) ** 2):
             raise ScenarioError("B", f"expected a full-rank matrix, got the singular {rows}")
         _set(self, "rho0", _non_negative("rho0", self.rho0))
+        if self.rate_hz is not None:
+            _set(self, "rate_hz", _positive("rate_hz", self.rate_hz))
         if self.nominal_params is None:
             _set(self, "nominal_params", self.params)
         elif not isinstance(self.nominal_params, Params):
