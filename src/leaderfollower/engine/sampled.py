@@ -226,12 +226,14 @@ def run_samples(
     tolerance = 1e-9 * loop.periods.min()
     while True:
         t = clock[0]
-        if t >= t_end or not np.any(next_k < totals):
-            return FINISHED, t, -1, -1
+        pending = False
         for i in range(n):
             due[i] = next_k[i] < totals[i] and abs(next_k[i] * loop.periods[i] - t) <= tolerance
+            pending = pending or next_k[i] < totals[i]
             if due[i] and next_k[i] - base_k[i] >= rows:
                 return CHUNK_DONE, t, -1, -1
+        if t >= t_end or not pending:
+            return FINISHED, t, -1, -1
         ops, consts, start, stack = fleet.ops, fleet.consts, fleet.start, fleet.stack
         v_r, v_r_dot = eval_signal(ops, consts, start, SIGNAL_V, t, fleet.breaks, fleet.coeffs, stack)
         w_r, w_r_dot = eval_signal(ops, consts, start, SIGNAL_OMEGA, t, fleet.breaks, fleet.coeffs, stack)
