@@ -210,9 +210,12 @@ def test_the_adaptive_law_removes_the_error_that_wrong_nominal_parameters_leave(
     assert np.all(np.linalg.norm(adaptive.theta_hat[-1] - truth, axis=1) < 0.8 * np.linalg.norm(truth, axis=1))
 
 
-def test_the_controller_object_stepped_by_hand_follows_the_simulated_loop(paper):
+@pytest.mark.parametrize("acceleration", ["message", "estimate"])
+def test_the_controller_object_stepped_by_hand_follows_the_simulated_loop(paper, acceleration):
     rate, duration, h = 100.0, 3.0, 1e-4
-    scenario = with_loop(paper("paper-pe-dynamic"), duration=duration, rate_hz=rate, torque_limit=20.0)
+    scenario = with_loop(
+        paper("paper-pe-dynamic"), duration=duration, rate_hz=rate, torque_limit=20.0, leader_acceleration=acceleration
+    )
     scenario = dataclasses.replace(scenario, output=lf.Output(dt=0.01))
     simulated = lf.simulate(scenario)
     names = scenario.names
@@ -261,6 +264,13 @@ def test_the_controller_object_stepped_by_hand_follows_the_simulated_loop(paper)
     deviation = np.abs(by_hand - loop).max()
     assert deviation < 2e-3, deviation
     assert np.abs(loop[-1] - loop[0]).max() > 1.0  # the fleet moved: the comparison is not trivial
+    other = "estimate" if acceleration == "message" else "message"
+    changed = lf.simulate(
+        dataclasses.replace(scenario, robot_loop=dataclasses.replace(scenario.robot_loop, leader_acceleration=other))
+    )
+    assert (
+        np.abs(changed.x - simulated.x).max() > 10 * deviation
+    )  # the two ways differ by more than the test's tolerance
 
 
 def test_the_sampled_adaptive_law_with_the_papers_gains_diverges_and_is_reported(paper, tmp_path):
