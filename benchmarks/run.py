@@ -9,6 +9,8 @@
    to N = 64.
 4. sweep overhead: a sweep on a local Dask cluster of two worker processes against the in-process
    Monte-Carlo (two threads) of the same points and runs.
+5. the sampled-data loop of a [robot_loop] scenario at 100 and 1000 Hz against the continuous run
+   of the same scenario (100 s, 4 robots).
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from leaderfollower.core.closedloop import (
 )
 from leaderfollower.engine.fleet import fleet_arrays, initial_state
 from leaderfollower.scenario.bundled import bundled_scenario
-from leaderfollower.scenario.types import InitialState, MonteCarlo, Robot, Solver
+from leaderfollower.scenario.types import InitialState, MonteCarlo, Robot, RobotLoop, Solver
 from leaderfollower.studies.montecarlo import montecarlo
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
@@ -234,10 +236,31 @@ def sweep_overhead(runs: int) -> None:
     print(f"   overhead of Dask {100 * (best_sweep / best_local - 1):+9.1f} %   (target < 10 %)")
 
 
+def sampled_loop() -> None:
+    print("5. sampled-data loop ([robot_loop], engine/sampled.py) against the continuous run, 100 s, 4 robots")
+    for name, extra in (("paper-pe-dynamic", {}), ("paper-pe-adaptive", {"adaptation": "normalized"})):
+        scenario = paper(name, 1e-8, 1e-10)
+        for rate in (100.0, 1000.0):
+            sampled = dataclasses.replace(scenario, robot_loop=RobotLoop(rate_hz=rate, **extra))
+            lf.simulate(scenario), lf.simulate(sampled)  # compile / load the cache
+            best = {"continuous": np.inf, "sampled": np.inf}
+            for _ in range(REPEATS):  # interleaved, best of each
+                for label, run in (("continuous", scenario), ("sampled", sampled)):
+                    start = time.perf_counter()
+                    result = lf.simulate(run)
+                    best[label] = min(best[label], time.perf_counter() - start)
+                    assert result.ok, result.message
+            print(
+                f"   {name:18s} {rate:6.0f} Hz  sampled {best['sampled'] * 1e3:7.1f} ms, continuous "
+                f"{best['continuous'] * 1e3:7.1f} ms: {best['sampled'] / best['continuous']:.2f}x"
+                f"{'   (target <= 3x)' if rate == 100.0 else ''}"
+            )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", type=int, default=200, help="runs per Monte-Carlo measurement")
-    parser.add_argument("--only", choices=("single", "throughput", "scaling", "sweep"), default=None)
+    parser.add_argument("--only", choices=("single", "throughput", "scaling", "sweep", "sampled"), default=None)
     args = parser.parse_args()
     if args.only in (None, "single"):
         single_run()
@@ -247,6 +270,8 @@ def main() -> None:
         scaling()
     if args.only in (None, "sweep"):
         sweep_overhead(args.runs // 2)
+    if args.only in (None, "sampled"):
+        sampled_loop()
 
 
 if __name__ == "__main__":

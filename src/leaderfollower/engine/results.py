@@ -58,6 +58,7 @@ class Result:
     message: str = ""
     solver: dict[str, Any] = field(default_factory=dict)
     settle_tolerance: float = SETTLE_TOLERANCE
+    robot_loop: dict[str, Any] | None = None  # the [robot_loop] settings of a sampled-data run
 
     @property
     def ok(self) -> bool:
@@ -144,6 +145,8 @@ class Result:
             "solver": self.solver,
             "settle_tolerance": self.settle_tolerance,
         }
+        if self.robot_loop is not None:
+            meta["robot_loop"] = self.robot_loop
         arrays = {name: getattr(self, name) for name in ARRAYS}
         arrays["names"] = np.asarray(self.names, dtype=str)
         arrays["leaders"] = np.asarray(self.leaders, dtype=str)
@@ -162,6 +165,7 @@ class Result:
             message=meta["message"],
             solver=meta["solver"],
             settle_tolerance=float(meta.get("settle_tolerance", SETTLE_TOLERANCE)),
+            robot_loop=meta.get("robot_loop"),
             **arrays,
         )
 
