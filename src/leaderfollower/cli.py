@@ -223,6 +223,27 @@ def command_sweep_plot(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def command_check_pe(args: argparse.Namespace) -> int:
+    from leaderfollower.scenario.toml import load_scenario  # noqa: PLC0415
+    from leaderfollower.studies.pe import check_pe, window_grid  # noqa: PLC0415
+    from leaderfollower.views.pe import pe_figures  # noqa: PLC0415
+
+    scenario = load_scenario(args.scenario)
+    window_grid(scenario.duration, args.window)  # a bad --window is found before anything runs
+    out = _output_dir(args.out)
+    report = check_pe(scenario, args.window)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "pe.json", report.to_json())
+    pe_figures(report, out)
+    for line in report.verdicts():
+        print(line)
+    print(f"wrote {out / 'pe.json'}")
+    if report.run_status != "finished":
+        print(f"leaderfollower: {scenario.name}: {report.run_message}", file=sys.stderr)
+        return EXIT_NUMERICAL_FAILURE
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="leaderfollower",
@@ -311,6 +332,19 @@ def build_parser() -> argparse.ArgumentParser:
     sweep_plot.add_argument("--metric", default="settle_p90", help="column of summary.csv (default settle_p90)")
     sweep_plot.add_argument("--out", type=Path, required=True, help="PNG file to write")
     sweep_plot.set_defaults(handler=command_sweep_plot)
+
+    check_pe = commands.add_parser(
+        "check-pe",
+        help="persistency-of-excitation diagnostics of a scenario: (9a), (13), (14), Prop. 5",
+        description="Compute over windows of --window seconds sliding over the horizon the excitation of the "
+        "reference (9a), of F(eta_r) (13), the integral of F (14) and the smallest eigenvalue of the regressor's "
+        "Gramian (Prop. 5), for the reference at zero errors and along the run of each robot; write OUT/pe.json "
+        "and figures, and print a verdict line per condition.",
+    )
+    check_pe.add_argument("scenario", type=Path, help="scenario file (TOML) or a bundled scenario's name")
+    check_pe.add_argument("--out", type=Path, required=True, help="output folder")
+    check_pe.add_argument("--window", type=float, default=20.0, help="window length T in seconds (default 20)")
+    check_pe.set_defaults(handler=command_check_pe)
     return parser
 
 

@@ -379,7 +379,8 @@ class PEReport:
         if correlation is not None and correlation["spearman"] is not None:
             lines.append(
                 f"Spearman rank correlation over {correlation['robots']} robots of λ_min with the decay rate "
-                f"of |Θ̃| over the last half: {correlation['spearman']:+.2f} (permutation p = {correlation['p_value']:.2g})"
+                f"of |Θ̃| over the last half: {correlation['spearman']:+.2f} "
+                f"(permutation p = {correlation['p_value']:.2g})"
             )
         lines.append(f"verdict: the reference is {_CLASS_TEXT[self.reference_class]}")
         return lines
