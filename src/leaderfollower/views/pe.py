@@ -71,9 +71,9 @@ def draw_robots(fig: MplFigure, report: PEReport) -> None:
     half = t >= report.grid.horizon / 2.0
     for i, (robot, color) in enumerate(zip(report.robots, colors, strict=True)):
         bottom.plot(t, _log_ready(report.theta_tilde[: t.size, i]), color=color, linewidth=1.2)
-        if robot.decay_rate is not None and robot.theta_tilde_final is not None:
-            fit = robot.theta_tilde_final * np.exp(robot.decay_rate * (t[-1] - t[half]))
-            bottom.plot(t[half], fit, color=color, linestyle=":", linewidth=1.0)
+        if robot.decay_rate is not None:  # the least-squares line of log|Θ̃_i| that defines the decay rate
+            slope, intercept = np.polyfit(t[half], np.log(report.theta_tilde[: t.size, i][half]), 1)
+            bottom.plot(t[half], np.exp(intercept + slope * t[half]), color=color, linestyle=":", linewidth=1.0)
     bottom.set_yscale("log")
     bottom.set_xlabel("t [s]")
     bottom.set_ylabel("|Θ̃_i| (dotted: slope fitted over the last half)")
