@@ -253,7 +253,10 @@ class Excitation:
             return "zero: not excited"
         if self.decays:
             ratio = self.later_min / self.earlier_min
-            return f"positive but decaying (the later windows reach {ratio:.2g} of the earlier minimum): not excited"
+            return (
+                f"positive but decaying (the later windows reach {ratio:.2g} of the earlier minimum): "
+                "excitation not shown over this horizon"
+            )
         return "excited over this horizon"
 
 
