@@ -218,3 +218,14 @@ def test_window_grid_puts_window_ends_on_edges():
     assert np.allclose(grid.edges[grid.end_index] - grid.edges[grid.start_index], 7.0)
     assert grid.starts[-1] + 7.0 <= 30.0 + 1e-9 and grid.starts[-1] + 7.0 + grid.step > 30.0
     assert np.isclose(grid.edges[grid.half_index], 15.0) and grid.edges[-1] == 30.0
+
+
+def test_a_diverging_run_exits_3_with_the_reference_written(tmp_path, capsys):
+    text = short_scenario(tmp_path).read_text(encoding="utf-8")
+    path = tmp_path / "diverging.toml"
+    path.write_text(text.replace("atol = 1e-10", "atol = 1e-10\ndivergence_bound = 5.0"), encoding="utf-8")
+    out = tmp_path / "out"
+    assert cli.main(["check-pe", str(path), "--out", str(out), "--window", "5"]) == 3
+    assert "diverged at t =" in capsys.readouterr().err
+    data = json.loads((out / "pe.json").read_text(encoding="utf-8"))
+    assert data["run"]["status"] == "diverged" and data["robots"] == {} and data["reference"]["mu"] > 0
