@@ -340,7 +340,9 @@ def run_samples(
         step = (t_next - t) / substeps
         for s in range(substeps):
             a = t + s * step
-            while cursor[0] < t_out.size and t_out[cursor[0]] < a + step and t_out[cursor[0]] < t_next:
+            # an output time within the tolerance of the next sample (57.4 against 1148 * 0.05) is that
+            # sample's: it is recorded after the sample, with the new held commands
+            while cursor[0] < t_out.size and t_out[cursor[0]] < a + step and t_out[cursor[0]] < t_next - tolerance:
                 o = cursor[0]
                 _rk4(a, y, max(t_out[o] - a, 0.0), fleet, controller, command, k1, k2, k3, k4, work, y_part)
                 states_out[o, :] = y_part
