@@ -7,6 +7,12 @@ the global backend) and cleared at once, so that no figure outlives its call.
 There is one drawing function per kind of plot (``draw_*``, each taking a Matplotlib figure and a
 :class:`~leaderfollower.engine.results.Result`); :func:`run_figures` and :func:`paper_figures` only choose
 file names, captions and which result feeds which plot.
+
+Speed: every figure has a fixed layout (margins set once, no constrained layout or tight bounding
+box, which cost two thirds of the drawing time), and curves longer than ``CURVE_BINS`` bins are
+reduced to the minimum and maximum of each bin, which is all a figure of that width can show.
+Colours come from :func:`leaderfollower.views.style.robot_colors`, shared with the animation and the
+interactive report.
 """
 
 from __future__ import annotations
@@ -18,23 +24,27 @@ from pathlib import Path, PurePosixPath
 import numpy as np
 from matplotlib import colormaps
 from matplotlib.cm import ScalarMappable
-from matplotlib.collections import PolyCollection
+from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure as MplFigure
+from matplotlib.ticker import LogLocator, NullLocator
 
 from leaderfollower.engine.results import Result
+from leaderfollower.views.style import LEGEND_MAX, LINK_COLOR, REFERENCE_COLOR, robot_colors
 
 LOG_FLOOR = 1e-16
 """Values below this (zeros included) are drawn at this floor on logarithmic axes."""
 
-LEGEND_MAX = 10
-"""Beyond this many robots the legend is replaced by a colour bar over the robot index."""
-
 DPI = 150
 WIDE = (6.4, 3.6)
-SQUARE = (6.4, 6.0)
-HEADING_INSTANTS = 5
-"""Number of instants (besides the final one) at which robot headings are drawn on path plots."""
+SQUARE = (7.6, 6.0)
+SNAPSHOTS = 4
+"""Instants (the first and last included) at which the path plot draws the formation's shape."""
+CURVE_BINS = 1200
+"""Curves with more than twice this many samples keep only each bin's minimum and maximum."""
+MARGINS = {"left": 0.13, "right": 0.97, "bottom": 0.14, "top": 0.9}
+"""Fixed figure margins (fractions of the figure) of the time plots: no layout engine runs."""
+TORQUE_UNIT = "N m"
 
 
 @dataclass(frozen=True)
@@ -61,19 +71,37 @@ def _robot_labels(result: Result) -> list[str]:
     return [str(name) for name in result.names.tolist()]
 
 
-def _colors(n: int) -> list:
-    if n <= LEGEND_MAX:
-        cmap = colormaps["tab10"]
-        return [cmap(i % 10) for i in range(n)]
-    cmap = colormaps["viridis"]
-    return [cmap(value) for value in np.linspace(0.0, 1.0, n)]
+def _colors(n: int) -> list[str]:
+    return robot_colors(n)
+
+
+def _envelope(t: np.ndarray, values: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per column of ``values`` (T, N), the samples a figure can show: all of them for short runs,
+    else the minimum and the maximum of each of ``CURVE_BINS`` bins, in time order (spikes kept)."""
+    samples = t.size
+    if samples <= 2 * CURVE_BINS:
+        return [(t, values[:, i]) for i in range(values.shape[1])]
+    width = -(-samples // CURVE_BINS)
+    bins = -(-samples // width)
+    padded = np.full((bins * width, values.shape[1]), np.nan)
+    padded[:samples] = values
+    blocks = padded.reshape(bins, width, values.shape[1])
+    start = (np.arange(bins) * width)[:, None]
+    low = start + np.argmin(np.where(np.isnan(blocks), np.inf, blocks), axis=1)
+    high = start + np.argmax(np.where(np.isnan(blocks), -np.inf, blocks), axis=1)
+    curves = []
+    for i in range(values.shape[1]):
+        index = np.unique(np.concatenate([low[:, i], high[:, i], [0, samples - 1]]))
+        index = index[index < samples]
+        curves.append((t[index], values[index, i]))
+    return curves
 
 
 def _key(fig: MplFigure, axes, n: int) -> None:
     """A legend for few robots, a colour bar over the robot index for many."""
     if n <= LEGEND_MAX:
         first = axes[0] if isinstance(axes, (list, tuple)) else axes
-        first.legend(fontsize="small", ncol=2 if n > 5 else 1, framealpha=0.8)
+        first.legend(fontsize="small", ncol=2 if n > 5 else 1, framealpha=0.8, loc="upper right")
         return
     mappable = ScalarMappable(norm=Normalize(1, n), cmap=colormaps["viridis"])
     fig.colorbar(mappable, ax=axes, label="robot (index in scenario order)")
@@ -92,6 +120,14 @@ def _log_ready(values: np.ndarray) -> np.ndarray:
     """Non-finite values become NaN (gaps), the rest is clipped from below at LOG_FLOOR."""
     data = np.asarray(values, dtype=float)
     return np.maximum(np.where(np.isfinite(data), data, np.nan), LOG_FLOOR)
+
+
+def _log_axis(ax) -> None:
+    """A logarithmic y axis with at most ~8 labelled decades and no minor ticks (each tick is a text
+    object to lay out: minor ticks over 16 decades cost more than the curves)."""
+    ax.set_yscale("log")
+    ax.yaxis.set_major_locator(LogLocator(base=10.0, numticks=8))
+    ax.yaxis.set_minor_locator(NullLocator())
 
 
 def _time_axis(ax, t: np.ndarray) -> None:
@@ -115,10 +151,10 @@ def _per_robot(
     t = np.asarray(result.t, dtype=float)
     data = _log_ready(values) if log else np.where(np.isfinite(values), values, np.nan)
     n = data.shape[1]
-    for i, color in enumerate(_colors(n)):
-        ax.plot(t, data[:, i], color=color, linewidth=1.2, label=labels[i])
+    for i, (color, (t_i, data_i)) in enumerate(zip(_colors(n), _envelope(t, data), strict=True)):
+        ax.plot(t_i, data_i, color=color, linewidth=1.2, label=labels[i])
     if log:
-        ax.set_yscale("log")
+        _log_axis(ax)
     if not np.isfinite(data).any():
         if log:
             ax.set_ylim(LOG_FLOOR, 1.0)
@@ -147,45 +183,62 @@ def draw_reference_velocities(fig: MplFigure, result: Result) -> None:
     """``v_r(t)`` and ``ω_r(t)`` on one axes."""
     ax = fig.add_subplot()
     t = np.asarray(result.t, dtype=float)
-    ax.plot(t, result.reference[:, 3], color="tab:blue", linewidth=1.4, label=r"$v_r$ [m/s]")
-    ax.plot(t, result.reference[:, 4], color="tab:orange", linewidth=1.4, label=r"$\omega_r$ [rad/s]")
-    ax.set_ylabel("reference velocities")
+    ax.plot(t, result.reference[:, 3], color=REFERENCE_COLOR, linewidth=1.4, label=r"$v_r$ [m/s]")
+    ax.plot(t, result.reference[:, 4], color=REFERENCE_COLOR, linestyle="--", linewidth=1.4,
+            label=r"$\omega_r$ [rad/s]")  # fmt: skip
+    ax.set_ylabel(r"$v_r$ [m/s], $\omega_r$ [rad/s]")
     _time_axis(ax, t)
-    ax.legend(fontsize="small")
+    ax.legend(fontsize="small", loc="upper right")
 
 
 def draw_formation_errors(fig: MplFigure, result: Result) -> None:
     """``|e_i(t)|`` per leader-follower pair, logarithmic."""
-    _per_robot(fig, result, result.error_norm, _pair_labels(result), r"$|e_i|$", log=True)
+    _per_robot(fig, result, result.error_norm, _pair_labels(result), r"$|e_i|$ [m, rad]", log=True)
 
 
 def draw_velocity_errors(fig: MplFigure, result: Result) -> None:
     """``|η̃_i(t)|`` per leader-follower pair, logarithmic."""
-    _per_robot(fig, result, result.velocity_error_norm, _pair_labels(result), r"$|\tilde\eta_i|$", log=True)
+    label = r"$|\tilde\eta_i|$ [m/s, rad/s]"
+    _per_robot(fig, result, result.velocity_error_norm, _pair_labels(result), label, log=True)
 
 
 def draw_parameter_errors(fig: MplFigure, result: Result) -> None:
     """``|Θ̃_i(t)|`` per robot, logarithmic (meaningful for the adaptive controller only)."""
-    _per_robot(fig, result, result.parameter_error_norm, _robot_labels(result), r"$|\tilde\Theta_i|$", log=True)
+    label = r"$|\tilde\Theta_i|$ [SI units of $m_1, m_2, c$]"
+    _per_robot(fig, result, result.parameter_error_norm, _robot_labels(result), label, log=True)
 
 
 def draw_rho(fig: MplFigure, result: Result) -> None:
-    """The weights ``ρ_i(t)`` of eqs (11)-(12), linear."""
-    _per_robot(fig, result, result.rho, _robot_labels(result), r"$\rho_i$", log=False)
+    """The weights ``ρ_i(t)`` of eqs (11)-(12), logarithmic: they fall to 1e-10 behind busy leaders."""
+    _per_robot(fig, result, result.rho, _robot_labels(result), r"$\rho_i$ [dimensionless]", log=True)
+
+
+def torque_linear_threshold(tau: np.ndarray) -> float:
+    """The half-width of the linear band of the symmetric-log torque axes: the power of ten below
+    the median non-zero ``|τ|``, so that the steady torques are read in decades, not flattened by
+    the start-up spike."""
+    magnitude = np.abs(np.asarray(tau, dtype=float))
+    magnitude = magnitude[np.isfinite(magnitude) & (magnitude > 0)]
+    if not magnitude.size:
+        return 1.0
+    return float(10.0 ** np.floor(np.log10(max(np.median(magnitude), 1e-12))))
 
 
 def draw_torques(fig: MplFigure, result: Result) -> None:
-    """Both wheel torques per robot, one axes per wheel, sharing the time axis."""
+    """Both wheel torques per robot, one axes per wheel, sharing the time axis, symmetric-log."""
     axes = fig.subplots(2, 1, sharex=True)
+    fig.subplots_adjust(hspace=0.12)
     t = np.asarray(result.t, dtype=float)
     tau = np.asarray(result.tau, dtype=float)
     tau = np.where(np.isfinite(tau), tau, np.nan)
     labels = _robot_labels(result)
     n = tau.shape[1]
+    threshold = torque_linear_threshold(tau)
     for wheel, ax in enumerate(axes):
-        for i, color in enumerate(_colors(n)):
-            ax.plot(t, tau[:, i, wheel], color=color, linewidth=1.0, label=labels[i])
-        ax.set_ylabel(rf"$\tau_{{i,{wheel + 1}}}$")
+        for i, (color, (t_i, tau_i)) in enumerate(zip(_colors(n), _envelope(t, tau[:, :, wheel]), strict=True)):
+            ax.plot(t_i, tau_i, color=color, linewidth=1.0, label=labels[i])
+        ax.set_yscale("symlog", linthresh=threshold)
+        ax.set_ylabel(rf"$\tau_{{i,{wheel + 1}}}$ [{TORQUE_UNIT}]")
         ax.grid(True, alpha=0.3)
     axes[0].tick_params(labelbottom=False)
     _time_axis(axes[1], t)
@@ -203,18 +256,27 @@ def _triangles(x: np.ndarray, y: np.ndarray, heading: np.ndarray, size: float) -
     return np.stack([nose, left, right], axis=1)
 
 
-def draw_paths(fig: MplFigure, result: Result, *, t_max: float | None = None) -> None:
-    """x-y paths of the reference (dashed) and every robot, equal aspect, headings as triangles.
+def leader_indices(result: Result) -> np.ndarray:
+    """Index of each robot's leader in the result's robot order, -1 for the reference."""
+    names = [str(name) for name in result.names.tolist()]
+    position = {name: i for i, name in enumerate(names)}
+    return np.array([position.get(str(leader), -1) for leader in result.leaders.tolist()], dtype=int)
 
-    Headings are drawn at ``HEADING_INSTANTS`` evenly spaced interior instants and at the last
-    sample;
-    starting points are marked with circles. ``t_max`` truncates the paths in time.
+
+def draw_paths(fig: MplFigure, result: Result, *, t_max: float | None = None) -> None:
+    """x-y paths of the reference and every robot, equal aspect, with the formation's shape.
+
+    At ``SNAPSHOTS`` instants (the first and the last sample included) every robot is drawn as a
+    triangle along its heading, joined to its leader by a thin grey line (the tree); the reference
+    (black, dashed path, hollow triangles) is drawn on top of the robots. Starting points are marked
+    with circles. ``t_max`` truncates the paths in time.
     """
-    ax = fig.add_subplot()
+    ax = fig.add_axes((0.1, 0.08, 0.66, 0.86))
     t = np.asarray(result.t, dtype=float)
     keep = np.ones(t.shape, dtype=bool) if t_max is None else t <= t_max
     if not keep.any():
         keep[:1] = True
+    t = t[keep]
     ref = np.asarray(result.reference, dtype=float)[keep]
     x = np.asarray(result.x, dtype=float)[keep]
     y = np.asarray(result.y, dtype=float)[keep]
@@ -225,38 +287,52 @@ def draw_paths(fig: MplFigure, result: Result, *, t_max: float | None = None) ->
     xs = np.concatenate([ref[:, 0], x.ravel()])
     ys = np.concatenate([ref[:, 1], y.ravel()])
     finite = np.isfinite(xs) & np.isfinite(ys)
-    if finite.any():
-        extent = max(np.ptp(xs[finite]), np.ptp(ys[finite]))
-    else:
-        extent = 0.0
+    extent = max(np.ptp(xs[finite]), np.ptp(ys[finite])) if finite.any() else 0.0
     size = 0.025 * extent if extent > 0 else 0.1
 
     last = x.shape[0] - 1
-    # HEADING_INSTANTS evenly spaced interior instants and the last sample (the start has a circle).
-    instants = np.unique(np.round(np.linspace(0, last, HEADING_INSTANTS + 2)[1:]).astype(int))
-
-    ax.plot(ref[:, 0], ref[:, 1], "--", color="0.25", linewidth=1.2, label="reference")
-    ref_tri = _triangles(ref[instants, 0], ref[instants, 1], ref[instants, 2], size)
-    ok = np.isfinite(ref_tri).all(axis=(1, 2))
-    ax.add_collection(PolyCollection(ref_tri[ok], facecolors="none", edgecolors="0.25", linewidths=0.8, zorder=3))
+    instants = np.unique(np.round(np.linspace(0, last, SNAPSHOTS)).astype(int))
     labels = _robot_labels(result)
     for i, color in enumerate(colors):
-        ax.plot(x[:, i], y[:, i], color=color, linewidth=1.1, label=labels[i])
+        ax.plot(x[:, i], y[:, i], color=color, linewidth=1.0, alpha=0.85, label=labels[i], zorder=2)
         ax.plot(x[0, i], y[0, i], "o", color=color, markersize=4, markeredgecolor="k",
-                markeredgewidth=0.4)  # fmt: skip
+                markeredgewidth=0.4, zorder=3)  # fmt: skip
+
+    leaders = leader_indices(result)
+    leader_x = np.where(leaders[None, :] >= 0, x[:, np.maximum(leaders, 0)], ref[:, 0:1])
+    leader_y = np.where(leaders[None, :] >= 0, y[:, np.maximum(leaders, 0)], ref[:, 1:2])
+    links = np.stack(
+        [np.stack([x[instants], y[instants]], axis=-1), np.stack([leader_x[instants], leader_y[instants]], axis=-1)],
+        axis=2,
+    ).reshape(-1, 2, 2)
+    links = links[np.isfinite(links).all(axis=(1, 2))]
+    ax.add_collection(LineCollection(links, colors=LINK_COLOR, linewidths=0.8, zorder=4))
+    for i, color in enumerate(colors):
         tri = _triangles(x[instants, i], y[instants, i], theta[instants, i], size)
         ok = np.isfinite(tri).all(axis=(1, 2))
-        ax.add_collection(PolyCollection(tri[ok], facecolors=[color], edgecolors="k", linewidths=0.4, zorder=4))
+        ax.add_collection(PolyCollection(tri[ok], facecolors=[color], edgecolors="k", linewidths=0.4, zorder=5))
+
+    ax.plot(ref[:, 0], ref[:, 1], "--", color=REFERENCE_COLOR, linewidth=1.3, label="reference", zorder=6)
+    ref_tri = _triangles(ref[instants, 0], ref[instants, 1], ref[instants, 2], 1.3 * size)
+    ok = np.isfinite(ref_tri).all(axis=(1, 2))
+    ax.add_collection(PolyCollection(ref_tri[ok], facecolors="white", edgecolors=REFERENCE_COLOR, linewidths=1.0,
+                                     zorder=7))  # fmt: skip
+    for k in instants:
+        if np.isfinite(ref[k, :2]).all():
+            ax.annotate(f"t = {t[k]:.3g} s", (ref[k, 0], ref[k, 1]), xytext=(6, 6), textcoords="offset points",
+                        fontsize="x-small", zorder=8)  # fmt: skip
     ax.set_aspect("equal", adjustable="datalim")
     ax.autoscale_view()
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.grid(True, alpha=0.3)
     if n <= LEGEND_MAX:
-        ax.legend(fontsize="small", ncol=2 if n > 5 else 1, framealpha=0.8)
+        ax.legend(fontsize="small", framealpha=0.8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)
     else:
-        ax.legend(fontsize="small", framealpha=0.8, handles=ax.get_lines()[:1])
-        _key(fig, ax, n)
+        ax.legend(fontsize="small", framealpha=0.8, handles=ax.get_lines()[-1:], loc="upper left",
+                  bbox_to_anchor=(1.02, 1.0), borderaxespad=0)  # fmt: skip
+        mappable = ScalarMappable(norm=Normalize(1, n), cmap=colormaps["viridis"])
+        fig.colorbar(mappable, cax=fig.add_axes((0.8, 0.08, 0.03, 0.7)), label="robot (index in scenario order)")
 
 
 # --------------------------------------------------------------------------------------------
@@ -267,9 +343,10 @@ Draw = Callable[[MplFigure, Result], None]
 
 
 def _save(draw: Draw, result: Result, path: Path, figsize: tuple[float, float], title: str) -> None:
-    """Draw one figure, write it as PNG (atomically) and release it."""
-    fig = MplFigure(figsize=figsize, dpi=DPI, layout="constrained")
+    """Draw one figure with fixed margins, write it as PNG (atomically) and release it."""
+    fig = MplFigure(figsize=figsize, dpi=DPI)
     try:
+        fig.subplots_adjust(**MARGINS)
         draw(fig, result)
         if title:
             fig.suptitle(title, fontsize="medium")
@@ -315,14 +392,15 @@ KINDS: dict[str, _Kind] = {
     ),
     "paths": _Kind(
         draw_paths, SQUARE,
-        lambda r: "Paths in the plane: reference (dashed, hollow triangles) and robots; circles mark"
-        f" the starting points, triangles the headings at {HEADING_INSTANTS} instants and at the end.",
+        lambda r: "Paths in the plane: the reference (black, dashed, hollow triangles, drawn on top) and"
+        f" the robots; circles mark the starting points. At {SNAPSHOTS} instants (labelled at the"
+        " reference) every robot is drawn along its heading and joined to its leader by a grey line:"
+        " the formation's shape.",
     ),
     "torques": _Kind(
         draw_torques, (6.4, 4.8),
-        lambda r: "Wheel torques τ_i = B⁻¹u_i of every robot (top: first wheel, bottom: second)."
-        + (" The kinematic controller models no torques: they are all zero."
-           if r.controller == "kinematic" else ""),
+        lambda r: f"Wheel torques τ_i = B⁻¹u_i [{TORQUE_UNIT}] of every robot (top: first wheel, bottom:"
+        f" second). Symmetric-log scale, linear within ±{torque_linear_threshold(r.tau):g} {TORQUE_UNIT}.",
     ),
     "parameter_errors": _Kind(
         draw_parameter_errors, WIDE,
@@ -331,19 +409,31 @@ KINDS: dict[str, _Kind] = {
     ),
     "rho": _Kind(
         draw_rho, WIDE,
-        lambda r: "Weights ρ_i(t) of the excitation term, eqs (11)-(12).",
+        lambda r: "Weights ρ_i(t) of the excitation term, eqs (11)-(12)." + _FLOOR_NOTE,
     ),
 }  # fmt: skip
 
 RUN_KINDS = ("reference_velocities", "formation_errors", "velocity_errors", "paths", "torques",
              "parameter_errors", "rho")  # fmt: skip
 ADAPTIVE_ONLY = frozenset({"parameter_errors"})
+DYNAMICS_ONLY = frozenset({"velocity_errors", "torques"})
+"""Figures of quantities the kinematic controller does not model (η = η*, no torques)."""
+
+
+def _has_content(name: str, result: Result) -> bool:
+    """False for a figure that would be empty: no finite non-zero value to draw."""
+    data = {"velocity_errors": result.velocity_error_norm, "torques": result.tau}.get(name)
+    if data is None:
+        return True
+    data = np.asarray(data, dtype=float)
+    return bool((np.isfinite(data) & (data != 0)).any())
 
 
 def run_figures(result: Result, outdir: Path) -> list[Figure]:
     """Write the PNGs of one run into ``outdir`` (created if needed); filenames are relative to it.
 
-    ``parameter_errors.png`` is written only for the adaptive controller.
+    ``parameter_errors.png`` is written only for the adaptive controller; ``velocity_errors.png`` and
+    ``torques.png`` only when there is something to draw (never for the kinematic controller).
     """
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
@@ -351,6 +441,8 @@ def run_figures(result: Result, outdir: Path) -> list[Figure]:
     figures = []
     for name in RUN_KINDS:
         if name in ADAPTIVE_ONLY and result.controller != "adaptive":
+            continue
+        if name in DYNAMICS_ONLY and (result.controller == "kinematic" or not _has_content(name, result)):
             continue
         kind = KINDS[name]
         filename = f"{name}.png"
@@ -481,8 +573,8 @@ def draw_slowest_runs(fig: MplFigure, slow: Mapping[int, Result]) -> None:
         data = _log_ready(result.error_norm)
         for i, color in enumerate(_colors(data.shape[1])):
             ax.plot(result.t, data[:, i], color=color, linewidth=1.0, label=_pair_labels(result)[i])
-        ax.set_yscale("log")
-        ax.set_ylabel("|e_i|")
+        _log_axis(ax)
+        ax.set_ylabel("|e_i| [m, rad]")
         ax.set_title(f"run {run}" + ("" if result.ok else f" ({result.status})"), fontsize="small")
         ax.grid(True, alpha=0.3)
     _time_axis(axes[-1], next(iter(slow.values())).t)
