@@ -104,13 +104,17 @@ def files_in(folder: Path) -> set[str]:
 
 
 @pytest.mark.parametrize(
-    ("controller", "extra"),
-    [("kinematic", set()), ("dynamic", set()), ("adaptive", {"parameter_errors.png"})],
+    ("controller", "extra", "empty"),
+    [
+        ("kinematic", set(), {"torques.png", "velocity_errors.png"}),  # η = η*, no torques: no empty figure
+        ("dynamic", set(), set()),
+        ("adaptive", {"parameter_errors.png"}, set()),
+    ],
 )
-def test_run_figures_writes_exactly_the_expected_pngs(tmp_path, controller, extra):
+def test_run_figures_writes_exactly_the_expected_pngs(tmp_path, controller, extra, empty):
     result = make_result(controller)
     figures = run_figures(result, tmp_path / "run")
-    expected = RUN_FILES | extra
+    expected = (RUN_FILES | extra) - empty
     assert {f.filename for f in figures} == expected
     assert files_in(tmp_path / "run") == expected  # no stray temporary files
     for figure in figures:

@@ -2,7 +2,10 @@
 
 The summaries are the dicts of :meth:`leaderfollower.engine.results.Result.summary`. All text placed in
 the page is escaped (scenario names and messages come from users); the page needs no external CSS
-or JavaScript.
+or JavaScript. The index has a table of contents and one section per scenario: what the paper
+claims and what this run shows (``SCENARIO_NOTES``, for the bundled scenarios), the summary table,
+a link to the scenario's interactive page (``<name>/report.html``, see
+:mod:`leaderfollower.views.interactive`), its animation and its figures.
 """
 
 from __future__ import annotations
@@ -20,6 +23,37 @@ from urllib.parse import quote
 from leaderfollower.views.plots import Figure
 
 DEFAULT_TITLE = "leaderfollower: reproduction of Maghenem, Loría & Panteley"
+MODEL_DOC = Path(__file__).resolve().parents[3] / "docs" / "model.md"
+"""``docs/model.md`` of the repository checkout this package runs from (absent when installed)."""
+PAGE = "report.html"
+ANIMATION = "formation.gif"
+
+SCENARIO_NOTES: dict[str, dict[str, str]] = {
+    "paper-pe-dynamic": {
+        "paper": "With a persistently exciting reference and known parameters, control law (22) makes every"
+        " formation error converge exponentially (Figs 2-4).",
+        "run": "Every |e_i| is below 1e-6 at 100 s.",
+    },
+    "paper-pe-adaptive": {
+        "paper": "With unknown parameters, the adaptive law (24)-(25) makes the formation errors converge,"
+        " and the persistently exciting reference makes the parameter estimates converge too (Fig. 5).",
+        "run": "Every |e_i| is below 1e-3 at 100 s, but R1's |Θ̃| is still ≈ 0.06 (0.085 of its initial value;"
+        " R2-R4 ≈ 0.001): R1 sees only the reference's excitation, while the followers also see their"
+        " leaders' transients.",
+    },
+    "paper-vanishing-dynamic": {
+        "paper": "With a vanishing reference (v_r, ω_r → 0, not persistently exciting) the formation errors"
+        " still converge (Figs 6-7).",
+        "run": "The followers stall at 5e-3 to 1e-2: their weight ρ collapses to ~1e-10 within 10 s, because"
+        " their leaders' fast catch-up makes ∫F(η_l) large, and with it the excitation term of (10b)."
+        " R1's ρ stays near 0.76 (its ∫F is finite).",
+    },
+    "setpoint": {
+        "paper": "The same controller stabilises the formation around a reference at rest (a set-point).",
+        "run": "Convergence is polynomial-like, not exponential: R1 is still at ≈ 0.11 at the end of the horizon.",
+    },
+}
+"""What the paper claims and what a run of each bundled scenario shows, as shown on the index page."""
 MISSING = "—"
 """Shown for a value that is ``None``: a robot that never settled, or a non-finite number."""
 
@@ -33,6 +67,8 @@ th { background: #f2f2f2; } td.num { text-align: right; font-variant-numeric: ta
 .status-finished { color: #1a7f37; } .status-diverged, .status-failed { color: #b42318; }
 .solver { font-size: 0.85em; color: #555; }
 figure { margin: 1.5em 0; } figure img { max-width: 100%; height: auto; border: 1px solid #eee; }
+.note { background: #f6f8fa; border-left: 4px solid #8c8c8c; padding: 0.4em 0.8em; }
+nav.toc ul { columns: 2; } .links { font-weight: 600; }
 figcaption { font-size: 0.9em; color: #333; margin-top: 0.3em; }
 .missing { color: #b42318; }
 """
@@ -171,19 +207,73 @@ def _figure_html(outdir: Path, figure: Figure) -> str:
     return f'<figure>\n<img src="{src}" alt="{alt}" loading="lazy">\n{caption}\n</figure>'
 
 
+def _model_doc(outdir: Path) -> str:
+    """A link to ``docs/model.md`` of the checkout when it exists, else its name in plain text."""
+    if MODEL_DOC.is_file():
+        href = _e(quote(PurePosixPath(*Path(os.path.relpath(MODEL_DOC, outdir.resolve())).parts).as_posix()))
+        return f'<a href="{href}">docs/model.md</a>'
+    return "docs/model.md in the leaderfollower repository"
+
+
+def _note_html(outdir: Path, summary: Mapping[str, Any]) -> str:
+    note = SCENARIO_NOTES.get(str(summary.get("scenario", "")))
+    if not note:
+        return ""
+    finals = [robot.get("final_e") for robot in summary.get("robots", []) if robot.get("final_e") is not None]
+    measured = f" Measured here: largest final |e_i| = {_fmt(max(finals))}." if finals else ""
+    return (
+        f'<p class="note"><strong>Paper:</strong> {_e(note["paper"])}<br>'
+        f"<strong>This run:</strong> {_e(note['run'] + measured)} Why: {_model_doc(outdir)}.</p>"
+    )
+
+
+def _run_section(outdir: Path, number: int, key: str, summary: Mapping[str, Any], figures: Sequence[Figure]) -> str:
+    """One scenario: note, table, links to its page and animation, then its figures."""
+    table = _summary_html(key, summary)
+    head, _, tail = table.partition("</h2>")
+    parts = [head.replace('<section class="run">', f'<section class="run" id="run-{number}">', 1) + "</h2>"]
+    parts.append(_note_html(outdir, summary))
+    links = []
+    if (outdir / key / PAGE).is_file():
+        links.append(f'<a href="{_e(quote(f"{key}/{PAGE}"))}">interactive page: player and plots</a>')
+    if (outdir / key / ANIMATION).is_file():
+        links.append(f'<a href="{_e(quote(f"{key}/{ANIMATION}"))}">animation (GIF)</a>')
+    if links:
+        parts.append('<p class="links">' + " · ".join(links) + "</p>")
+    parts.append(tail.rsplit("</section>", 1)[0])
+    parts += [_figure_html(outdir, figure) for figure in figures]
+    parts.append("</section>")
+    return "\n".join(part for part in parts if part)
+
+
 def render_index(
     outdir: Path,
     figures: Sequence[Figure],
     summaries: Mapping[str, Mapping[str, Any]],
     title: str = DEFAULT_TITLE,
 ) -> str:
-    """The HTML text of :func:`write_index` (image paths are checked against ``outdir``)."""
+    """The HTML text of :func:`write_index` (image paths are checked against ``outdir``).
+
+    A figure whose file name starts with ``<key>/`` (a key of ``summaries``) is shown in that
+    scenario's section, under its table; the others (the paper's figures) in a section of their own.
+    """
     outdir = Path(outdir)
+    keys = list(summaries)
+    own: dict[str, list[Figure]] = {key: [] for key in keys}
+    others = []
+    for figure in figures:
+        folder = PurePosixPath(_relative(outdir, figure.filename)).parts[0]
+        (own[folder] if folder in own and len(PurePosixPath(figure.filename).parts) > 1 else others).append(figure)
     body = [f"<h1>{_e(title)}</h1>"]
-    body += [_summary_html(key, summary) for key, summary in summaries.items()]
-    if figures:
-        body.append('<section class="figures">\n<h2>Figures</h2>')
-        body += [_figure_html(outdir, figure) for figure in figures]
+    toc = [f'<li><a href="#run-{n}">{_e(key)}</a></li>' for n, key in enumerate(keys, start=1)]
+    if others:
+        toc.append('<li><a href="#figures">Figures</a></li>')
+    if len(toc) > 1:
+        body.append('<nav class="toc">\n<h2>Contents</h2>\n<ul>\n' + "\n".join(toc) + "\n</ul>\n</nav>")
+    body += [_run_section(outdir, n, key, summaries[key], own[key]) for n, key in enumerate(keys, start=1)]
+    if others:
+        body.append('<section class="figures" id="figures">\n<h2>Figures</h2>')
+        body += [_figure_html(outdir, figure) for figure in others]
         body.append("</section>")
     return (
         '<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
