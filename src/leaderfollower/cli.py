@@ -33,14 +33,32 @@ def _output_dir(path: Path) -> Path:
     return path
 
 
-def write_run(result: Result, out: Path) -> list:
-    """Write what ``leaderfollower run`` writes for one result into ``out``: npz, summary, figures."""
+def write_run(result: Result, out: Path, *, animation: bool = True, plotly_js: Path | None = None) -> list:
+    """Write what ``leaderfollower run`` writes for one result into ``out``: npz, summary, figures,
+    ``formation.gif`` (unless not ``animation``) and the interactive ``report.html``, whose Plotly.js
+    is ``plotly_js`` (written into ``out`` when None)."""
+    from leaderfollower.views.animation import write_run_animation  # noqa: PLC0415
+    from leaderfollower.views.interactive import write_page, write_plotly_js  # noqa: PLC0415
+    from leaderfollower.views.parallel import Background  # noqa: PLC0415
     from leaderfollower.views.plots import run_figures  # noqa: PLC0415 (Matplotlib only when figures are drawn)
 
     out.mkdir(parents=True, exist_ok=True)
     result.save(out / "results.npz")
     write_json(out / "summary.json", result.summary())
-    return run_figures(result, out)
+    animating = Background(write_run_animation, result, out / "formation.gif") if animation else None
+    try:  # the animation is drawn in a second process, if there is a second core, while the figures are drawn
+        figures = run_figures(result, out)
+        plotly_js = write_plotly_js(out) if plotly_js is None else plotly_js
+        back = "../index.html" if plotly_js.parent != out else None
+        page_js = Path(os.path.relpath(plotly_js, out)).as_posix()
+        write_page(result, out / "report.html", plotly_src=page_js, back=back)
+    except BaseException:
+        if animating is not None:
+            animating.cancel()
+        raise
+    if animating is not None:
+        animating.result()
+    return figures
 
 
 def _report(result: Result) -> None:
@@ -63,7 +81,7 @@ def command_run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     out = _output_dir(args.out)
     result = _simulate(scenario, args.engine)
-    write_run(result, out)
+    write_run(result, out, animation=not args.no_animation)
     _report(result)
     return EXIT_OK if result.ok else EXIT_NUMERICAL_FAILURE
 
@@ -71,24 +89,49 @@ def command_run(args: argparse.Namespace) -> int:
 def command_reproduce(args: argparse.Namespace) -> int:
     from leaderfollower.scenario.bundled import bundled_scenarios  # noqa: PLC0415
     from leaderfollower.scenario.toml import load_scenario  # noqa: PLC0415
+    from leaderfollower.views.interactive import write_plotly_js  # noqa: PLC0415
     from leaderfollower.views.plots import Figure, paper_figures  # noqa: PLC0415
     from leaderfollower.views.report import write_index  # noqa: PLC0415
 
     out = _output_dir(args.out)
     scenarios = [load_scenario(path) for path in bundled_scenarios()]
+    out.mkdir(parents=True, exist_ok=True)
+    plotly_js = write_plotly_js(out)
     results: dict[str, Result] = {}
     run_pages: list[Figure] = []
     for scenario in scenarios:
         print(f"== {scenario.name}", flush=True)
         result = _simulate(scenario, args.engine)
         results[scenario.name] = result
-        run_pages += [figure.in_folder(scenario.name) for figure in write_run(result, out / scenario.name)]
+        written = write_run(result, out / scenario.name, animation=not args.no_animation, plotly_js=plotly_js)
+        run_pages += [figure.in_folder(scenario.name) for figure in written]
         _report(result)
     figures = paper_figures(results, out) + run_pages
     index = write_index(out, figures, {name: result.summary() for name, result in results.items()})
     print(f"wrote {index}")
     failed = [name for name, result in results.items() if not result.ok]
     return EXIT_NUMERICAL_FAILURE if failed else EXIT_OK
+
+
+def command_animate(args: argparse.Namespace) -> int:
+    from leaderfollower.views.animation import check_options, write_animation  # noqa: PLC0415
+
+    try:
+        check_options(args.out, args.fps, args.speed, args.trail, args.size)
+    except ValueError as error:
+        raise InputError(str(error)) from None
+    _output_dir(args.out.parent if str(args.out.parent) else Path("."))
+    if args.out.is_dir():
+        raise InputError(f"--out: expected a file name ending in .gif or .mp4, but {args.out} is a folder")
+    try:
+        result = Result.load(args.results)
+    except Exception as error:  # noqa: BLE001 (any unreadable file is bad input, named in one line)
+        raise InputError(f"{args.results}: cannot read a results file: {error}") from None
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    count = write_animation(result, args.out, fps=args.fps, speed=args.speed, trail=args.trail, size=args.size,
+                            progress=not args.no_progress)  # fmt: skip
+    print(f"wrote {args.out} ({count} frames)")
+    return EXIT_OK
 
 
 def _study_spec(scenario: Scenario, args: argparse.Namespace) -> MonteCarlo:
@@ -144,6 +187,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("scenario", type=Path, help="scenario file (TOML)")
     run.add_argument("--out", type=Path, required=True, help="output folder")
     run.add_argument("--engine", **engine)
+    run.add_argument("--no-animation", action="store_true", help="do not write formation.gif")
     run.set_defaults(handler=command_run)
 
     reproduce = commands.add_parser(
@@ -154,7 +198,23 @@ def build_parser() -> argparse.ArgumentParser:
     )
     reproduce.add_argument("--out", type=Path, required=True, help="output folder")
     reproduce.add_argument("--engine", **engine)
+    reproduce.add_argument("--no-animation", action="store_true", help="do not write formation.gif")
     reproduce.set_defaults(handler=command_reproduce)
+
+    animate = commands.add_parser(
+        "animate",
+        help="animate a results file (MP4 or GIF)",
+        description="Write an animation of the formation of RESULTS.npz: MP4 or GIF by the extension of --out. "
+        "One frame every SPEED/FPS simulated seconds, from t = 0 to the final time.",
+    )
+    animate.add_argument("results", type=Path, help="results.npz written by run or reproduce")
+    animate.add_argument("--out", type=Path, required=True, help="animation file, .mp4 or .gif")
+    animate.add_argument("--fps", type=float, default=20.0, help="frames per second of the video (default 20)")
+    animate.add_argument("--speed", type=float, default=5.0, help="simulated seconds per video second (default 5)")
+    animate.add_argument("--trail", type=float, default=10.0, help="seconds of trail behind each robot (default 10)")
+    animate.add_argument("--size", type=int, default=800, help="width and height in pixels (default 800)")
+    animate.add_argument("--no-progress", action="store_true", help="no progress bar")
+    animate.set_defaults(handler=command_animate)
 
     montecarlo = commands.add_parser(
         "montecarlo",

@@ -370,3 +370,19 @@ def _write_gif(path: Path, images: Iterator[np.ndarray], fps: float, bar) -> Non
     duration = max(20, int(round(1000.0 / fps / 10.0)) * 10)  # GIF delays are whole hundredths of a second
     pictures[0].save(path, format="GIF", save_all=True, append_images=pictures[1:], duration=duration, loop=0,
                      optimize=False, disposal=1)  # fmt: skip
+
+
+RUN_ANIMATION_FRAMES = 81
+RUN_ANIMATION_FPS = 10.0
+RUN_ANIMATION_SIZE = 360
+
+
+def write_run_animation(result: Result, path: str | os.PathLike[str]) -> int:
+    """The short GIF that ``run`` and ``reproduce`` write: at most ``RUN_ANIMATION_FRAMES`` frames of
+    ``RUN_ANIMATION_SIZE`` pixels over the whole run, at ``RUN_ANIMATION_FPS``, no progress bar."""
+    t = np.asarray(result.t, dtype=float)
+    finite = t[np.isfinite(t)]
+    span = float(finite[-1] - finite[0]) if finite.size > 1 else 0.0
+    step = span / (RUN_ANIMATION_FRAMES - 1) if span > 0 else 1.0
+    return write_animation(result, path, fps=RUN_ANIMATION_FPS, speed=step * RUN_ANIMATION_FPS, trail=10.0,
+                           size=RUN_ANIMATION_SIZE, progress=False)  # fmt: skip

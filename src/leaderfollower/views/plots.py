@@ -27,7 +27,7 @@ from matplotlib.cm import ScalarMappable
 from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure as MplFigure
-from matplotlib.ticker import LogLocator, NullLocator
+from matplotlib.ticker import LogLocator, NullLocator, SymmetricalLogLocator
 
 from leaderfollower.engine.results import Result
 from leaderfollower.views.style import LEGEND_MAX, LINK_COLOR, REFERENCE_COLOR, robot_colors
@@ -214,14 +214,14 @@ def draw_rho(fig: MplFigure, result: Result) -> None:
 
 
 def torque_linear_threshold(tau: np.ndarray) -> float:
-    """The half-width of the linear band of the symmetric-log torque axes: the power of ten below
-    the median non-zero ``|τ|``, so that the steady torques are read in decades, not flattened by
-    the start-up spike."""
+    """The half-width of the linear band of the symmetric-log torque axes: the power of ten above
+    the median non-zero ``|τ|``, so that the steady torques keep their shape in the linear band and
+    the start-up spike is read in decades instead of flattening them."""
     magnitude = np.abs(np.asarray(tau, dtype=float))
     magnitude = magnitude[np.isfinite(magnitude) & (magnitude > 0)]
     if not magnitude.size:
         return 1.0
-    return float(10.0 ** np.floor(np.log10(max(np.median(magnitude), 1e-12))))
+    return float(10.0 ** np.ceil(np.log10(max(np.median(magnitude), 1e-12))))
 
 
 def draw_torques(fig: MplFigure, result: Result) -> None:
@@ -238,6 +238,8 @@ def draw_torques(fig: MplFigure, result: Result) -> None:
         for i, (color, (t_i, tau_i)) in enumerate(zip(_colors(n), _envelope(t, tau[:, :, wheel]), strict=True)):
             ax.plot(t_i, tau_i, color=color, linewidth=1.0, label=labels[i])
         ax.set_yscale("symlog", linthresh=threshold)
+        ax.yaxis.set_major_locator(SymmetricalLogLocator(linthresh=threshold, base=100.0))
+        ax.yaxis.set_minor_locator(NullLocator())
         ax.set_ylabel(rf"$\tau_{{i,{wheel + 1}}}$ [{TORQUE_UNIT}]")
         ax.grid(True, alpha=0.3)
     axes[0].tick_params(labelbottom=False)
