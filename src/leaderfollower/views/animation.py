@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 import os
 import sys
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -82,11 +83,12 @@ def recorded_offsets(result: Result) -> np.ndarray:
     ref = np.asarray(result.reference, dtype=float)
     leader_x = np.where(leaders[None, :] >= 0, x[:, np.maximum(leaders, 0)], ref[:, 0:1])
     leader_y = np.where(leaders[None, :] >= 0, y[:, np.maximum(leaders, 0)], ref[:, 1:2])
-    c, s = np.cos(theta), np.sin(theta)
-    p_x = c * e[..., 1] - s * e[..., 2]
-    p_y = s * e[..., 1] + c * e[..., 2]
-    d = np.stack([leader_x - x - p_x, leader_y - y - p_y], axis=-1)
-    with np.errstate(all="ignore"):
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a robot without one finite sample: offset 0
+        c, s = np.cos(theta), np.sin(theta)
+        p_x = c * e[..., 1] - s * e[..., 2]
+        p_y = s * e[..., 1] + c * e[..., 2]
+        d = np.stack([leader_x - x - p_x, leader_y - y - p_y], axis=-1)
         offsets = np.nanmedian(np.where(np.isfinite(d), d, np.nan), axis=0)
     return np.where(np.isfinite(offsets), offsets, 0.0)
 
