@@ -7,6 +7,9 @@
    controller, with all cores against one.
 3. scaling in N: wall time of one vector-field evaluation per robot at N = 4 ... 1000, relative
    to N = 64.
+4. the `run` command on the bundled 100 s adaptive scenario: simulation plus everything it writes
+   (figures, formation.gif, report.html) against the simulation alone, and the whole command in a
+   fresh process (imports and the compiled cache's loading included).
 """
 
 from __future__ import annotations
@@ -182,10 +185,41 @@ def scaling() -> None:
     print(f"   spread from N = 64 on: {flat:.2f}x   (target <= 1.3x)")
 
 
+def run_command() -> None:
+    import subprocess  # noqa: PLC0415
+    import tempfile  # noqa: PLC0415
+
+    from leaderfollower.cli import write_run  # noqa: PLC0415
+
+    print("4. `run` on paper-pe-adaptive (100 s): outputs against the simulation alone")
+    scenario = lf.load_scenario(bundled_scenario("paper-pe-adaptive"))
+    with tempfile.TemporaryDirectory() as folder:
+        write_run(lf.simulate(scenario), Path(folder) / "warm")  # compile / load the cache, fonts
+        simulation = outputs = np.inf
+        for k in range(REPEATS):
+            start = time.perf_counter()
+            result = lf.simulate(scenario)
+            middle = time.perf_counter()
+            write_run(result, Path(folder) / f"run{k}")
+            end = time.perf_counter()
+            simulation, outputs = min(simulation, middle - start), min(outputs, end - middle)
+        command = np.inf
+        for k in range(3):
+            start = time.perf_counter()
+            command_line = [sys.executable, "-m", "leaderfollower.cli", "run"]
+            command_line += [str(bundled_scenario("paper-pe-adaptive")), "--out", str(Path(folder) / f"cli{k}")]
+            subprocess.run(command_line, check=True, capture_output=True)
+            command = min(command, time.perf_counter() - start)
+    print(f"   simulation {simulation * 1e3:7.1f} ms   figures + formation.gif + report.html {outputs * 1e3:7.1f} ms"
+          f"   ratio {outputs / simulation:.1f}x")  # fmt: skip
+    print(f"   simulation + outputs {simulation + outputs:.2f} s (target < 2 s);"
+          f" the whole command in a fresh process {command:.2f} s")  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", type=int, default=200, help="runs per Monte-Carlo measurement")
-    parser.add_argument("--only", choices=("single", "throughput", "scaling"), default=None)
+    parser.add_argument("--only", choices=("single", "throughput", "scaling", "run"), default=None)
     args = parser.parse_args()
     if args.only in (None, "single"):
         single_run()
@@ -193,6 +227,8 @@ def main() -> None:
         throughput(args.runs)
     if args.only in (None, "scaling"):
         scaling()
+    if args.only in (None, "run"):
+        run_command()
 
 
 if __name__ == "__main__":

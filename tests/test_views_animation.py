@@ -203,3 +203,31 @@ def test_animate_an_unreadable_results_file_exits_2(tmp_path, capsys):
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and "results.npz" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["results.npz"]
+
+
+def test_run_writes_the_animation_and_the_page_and_no_animation_skips_it(tmp_path, capsys):
+    from test_cli import scenario_text  # noqa: PLC0415
+
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(scenario_text("paper-pe-dynamic", 2.0), encoding="utf-8")
+    assert cli.main(["run", str(scenario), "--out", str(tmp_path / "a")]) == 0
+    with Image.open(tmp_path / "a" / "formation.gif") as image:
+        assert image.n_frames == animation.RUN_ANIMATION_FRAMES
+    page = (tmp_path / "a" / "report.html").read_text(encoding="utf-8")
+    assert '<script src="plotly.min.js"></script>' in page and (tmp_path / "a" / "plotly.min.js").is_file()
+    assert "http://" not in page.split("<script type")[0] and "https://" not in page.split("<script type")[0]
+    assert cli.main(["run", str(scenario), "--out", str(tmp_path / "b"), "--no-animation"]) == 0
+    assert not (tmp_path / "b" / "formation.gif").exists() and (tmp_path / "b" / "report.html").is_file()
+    assert not [p for p in (tmp_path / "a").iterdir() if "partial" in p.name]
+
+
+def _fails(path):
+    raise OSError(f"disk full writing {path}")
+
+
+def test_work_in_the_background_returns_its_value_or_raises_its_error():
+    from leaderfollower.views.parallel import Background  # noqa: PLC0415
+
+    assert Background(sum, [1, 2, 3]).result() == 6
+    with pytest.raises(OSError, match="disk full writing x"):
+        Background(_fails, "x").result()

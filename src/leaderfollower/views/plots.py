@@ -27,7 +27,7 @@ from matplotlib.cm import ScalarMappable
 from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure as MplFigure
-from matplotlib.ticker import LogLocator, NullLocator, SymmetricalLogLocator
+from matplotlib.ticker import FuncFormatter, LogLocator, NullLocator, SymmetricalLogLocator
 
 from leaderfollower.engine.results import Result
 from leaderfollower.views.style import LEGEND_MAX, LINK_COLOR, REFERENCE_COLOR, robot_colors
@@ -45,6 +45,8 @@ CURVE_BINS = 1200
 MARGINS = {"left": 0.13, "right": 0.97, "bottom": 0.14, "top": 0.9}
 """Fixed figure margins (fractions of the figure) of the time plots: no layout engine runs."""
 TORQUE_UNIT = "N m"
+PNG_COMPRESSION = 1
+"""zlib level of the PNG files: level 1 writes them 5x faster than the default 6, ~30 % larger."""
 
 
 @dataclass(frozen=True)
@@ -122,12 +124,27 @@ def _log_ready(values: np.ndarray) -> np.ndarray:
     return np.maximum(np.where(np.isfinite(data), data, np.nan), LOG_FLOOR)
 
 
+_SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+def power_label(value: float, _position: object = None) -> str:
+    """Tick label ``10⁻⁴`` (or ``−10³``, ``0``) in plain Unicode: Matplotlib's default labels are
+    mathtext, whose parser costs more than the rest of a figure."""
+    if value == 0 or not np.isfinite(value):
+        return "0" if value == 0 else ""
+    exponent = int(np.round(np.log10(abs(value))))
+    if not np.isclose(abs(value), 10.0**exponent, rtol=1e-6):
+        return ""
+    return ("−" if value < 0 else "") + "10" + str(exponent).translate(_SUPERSCRIPT)
+
+
 def _log_axis(ax) -> None:
     """A logarithmic y axis with at most ~8 labelled decades and no minor ticks (each tick is a text
     object to lay out: minor ticks over 16 decades cost more than the curves)."""
     ax.set_yscale("log")
     ax.yaxis.set_major_locator(LogLocator(base=10.0, numticks=8))
     ax.yaxis.set_minor_locator(NullLocator())
+    ax.yaxis.set_major_formatter(FuncFormatter(power_label))
 
 
 def _time_axis(ax, t: np.ndarray) -> None:
@@ -240,6 +257,7 @@ def draw_torques(fig: MplFigure, result: Result) -> None:
         ax.set_yscale("symlog", linthresh=threshold)
         ax.yaxis.set_major_locator(SymmetricalLogLocator(linthresh=threshold, base=100.0))
         ax.yaxis.set_minor_locator(NullLocator())
+        ax.yaxis.set_major_formatter(FuncFormatter(power_label))
         ax.set_ylabel(rf"$\tau_{{i,{wheel + 1}}}$ [{TORQUE_UNIT}]")
         ax.grid(True, alpha=0.3)
     axes[0].tick_params(labelbottom=False)
@@ -353,7 +371,7 @@ def _save(draw: Draw, result: Result, path: Path, figsize: tuple[float, float], 
         if title:
             fig.suptitle(title, fontsize="medium")
         partial = path.with_name(path.name + ".partial.png")
-        fig.savefig(partial, dpi=DPI, format="png")
+        fig.savefig(partial, dpi=DPI, format="png", pil_kwargs={"compress_level": PNG_COMPRESSION})
         partial.replace(path)
     finally:
         fig.clear()
