@@ -1,14 +1,16 @@
 """Draw one output in a second process while this one draws the others (``run`` on two cores).
 
-Only where ``fork`` exists and there are at least two cores: the child inherits the imported
-modules and the arrays, so starting it costs a few milliseconds, and it sends back its return value
-or its exception. Elsewhere the work runs in this process when its result is asked for.
+Only where ``fork`` exists, there are at least two cores and this process runs no other thread:
+the child inherits the imported modules and the arrays, so starting it costs a few milliseconds,
+and it sends back its return value or its exception. Elsewhere the work runs in this process when
+its result is asked for.
 """
 
 from __future__ import annotations
 
 import multiprocessing
 import os
+import threading
 from collections.abc import Callable
 from typing import Any
 
@@ -33,7 +35,8 @@ class Background:
         self.function, self.args = function, args
         self.process = None
         self.receive = None
-        if "fork" in multiprocessing.get_all_start_methods() and (os.cpu_count() or 1) >= 2:
+        forkable = "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
+        if forkable and (os.cpu_count() or 1) >= 2:  # never fork a process with threads: they could hold locks
             context = multiprocessing.get_context("fork")
             self.receive, send = context.Pipe(duplex=False)
             self.process = context.Process(target=_child, args=(send, function, args), daemon=True)

@@ -44,9 +44,14 @@ SCENARIO_NOTES: dict[str, dict[str, str]] = {
     "paper-vanishing-dynamic": {
         "paper": "With a vanishing reference (v_r, ω_r → 0, not persistently exciting) the formation errors"
         " still converge (Figs 6-7).",
-        "run": "The followers stall at 5e-3 to 1e-2: their weight ρ collapses to ~1e-10 within 10 s, because"
+        "run": "The followers stall at ≈ 5e-3 to 1e-2: their weight ρ collapses to ~1e-10 within 10 s, because"
         " their leaders' fast catch-up makes ∫F(η_l) large, and with it the excitation term of (10b)."
         " R1's ρ stays near 0.76 (its ∫F is finite).",
+    },
+    "paper-vanishing-adaptive": {
+        "paper": "The adaptive law keeps the formation errors converging under a vanishing reference.",
+        "run": "As with known parameters, the followers stall at ≈ 5e-3 to 1e-2: their ρ collapses to ~1e-10"
+        " within 10 s (their leaders' catch-up makes ∫F(η_l) large), while R1's stays near 0.76.",
     },
     "setpoint": {
         "paper": "The same controller stabilises the formation around a reference at rest (a set-point).",
@@ -69,6 +74,8 @@ th { background: #f2f2f2; } td.num { text-align: right; font-variant-numeric: ta
 figure { margin: 1.5em 0; } figure img { max-width: 100%; height: auto; border: 1px solid #eee; }
 .note { background: #f6f8fa; border-left: 4px solid #8c8c8c; padding: 0.4em 0.8em; }
 nav.toc ul { columns: 2; } .links { font-weight: 600; }
+.gallery { display: grid; grid-template-columns: repeat(auto-fill, minmax(440px, 1fr)); gap: 0 1em; }
+.gallery figure { margin: 0.8em 0; }
 figcaption { font-size: 0.9em; color: #333; margin-top: 0.3em; }
 .missing { color: #b42318; }
 """
@@ -241,7 +248,10 @@ def _run_section(outdir: Path, number: int, key: str, summary: Mapping[str, Any]
     if links:
         parts.append('<p class="links">' + " · ".join(links) + "</p>")
     parts.append(tail.rsplit("</section>", 1)[0])
-    parts += [_figure_html(outdir, figure) for figure in figures]
+    if figures:
+        parts.append('<div class="gallery">')
+        parts += [_figure_html(outdir, figure) for figure in figures]
+        parts.append("</div>")
     parts.append("</section>")
     return "\n".join(part for part in parts if part)
 
