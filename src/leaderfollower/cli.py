@@ -37,28 +37,12 @@ def write_run(result: Result, out: Path, *, animation: bool = True, plotly_js: P
     """Write what ``leaderfollower run`` writes for one result into ``out``: npz, summary, figures,
     ``formation.gif`` (unless not ``animation``) and the interactive ``report.html``, whose Plotly.js
     is ``plotly_js`` (written into ``out`` when None)."""
-    from leaderfollower.views.animation import write_run_animation  # noqa: PLC0415
-    from leaderfollower.views.interactive import write_page, write_plotly_js  # noqa: PLC0415
-    from leaderfollower.views.parallel import Background  # noqa: PLC0415
-    from leaderfollower.views.plots import run_figures  # noqa: PLC0415 (Matplotlib only when figures are drawn)
+    from leaderfollower.views.run_views import write_views  # noqa: PLC0415 (Matplotlib only when figures are drawn)
 
     out.mkdir(parents=True, exist_ok=True)
     result.save(out / "results.npz")
     write_json(out / "summary.json", result.summary())
-    animating = Background(write_run_animation, result, out / "formation.gif") if animation else None
-    try:  # the animation is drawn in a second process, if there is a second core, while the figures are drawn
-        figures = run_figures(result, out)
-        plotly_js = write_plotly_js(out) if plotly_js is None else plotly_js
-        back = "../index.html" if plotly_js.parent != out else None
-        page_js = Path(os.path.relpath(plotly_js, out)).as_posix()
-        write_page(result, out / "report.html", plotly_src=page_js, back=back)
-    except BaseException:
-        if animating is not None:
-            animating.cancel()
-        raise
-    if animating is not None:
-        animating.result()
-    return figures
+    return write_views(result, out, animation=animation, plotly_js=plotly_js)
 
 
 def _report(result: Result) -> None:

@@ -28,7 +28,9 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure as MplFigure
+from matplotlib.font_manager import FontProperties, findfont
 from matplotlib.patches import Polygon
+from PIL import Image, ImageDraw, ImageFont
 
 from leaderfollower.engine.results import Result
 from leaderfollower.views.style import LINK_COLOR, REFERENCE_COLOR, robot_colors
@@ -228,9 +230,10 @@ class FrameDrawer:
         self.reference_body = Polygon(np.zeros((3, 2)), closed=True, facecolor="none", edgecolor=REFERENCE_COLOR,
                                       linewidth=line, zorder=7, animated=True)  # fmt: skip
         ax.add_patch(self.reference_body)
-        self.stamp = ax.text(0.02, 0.98, "", transform=ax.transAxes, ha="left", va="top", fontsize=font,
-                             family="monospace", zorder=8, animated=True,
-                             bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "none"})  # fmt: skip
+        # The time stamp is drawn by Pillow on the finished frame: Matplotlib's text layout would cost
+        # half of each frame.
+        self.stamp_font = ImageFont.truetype(findfont(FontProperties(family="monospace")), round(font * DPI / 72))
+        self.stamp_at = (int(ax.bbox.x0) + 6, int(self.size - ax.bbox.y1) + 6)
         self.canvas.draw()
         self.background = self.canvas.copy_from_bbox(self.figure.bbox)
         self.decimals = 2
@@ -258,12 +261,18 @@ class FrameDrawer:
         r = pose["reference"]
         self.reference_body.set_xy(_triangle(r[0], r[1], r[2], 1.2 * self.body))
         error = pose["error"]
-        self.stamp.set_text(f"t = {time:.{self.decimals}f} s\nmax |e_i| = {error:.2e}")
         self.canvas.restore_region(self.background)
         for artist in (self.links, *self.trails, self.reference_trail, self.places, *self.bodies,
-                       self.reference_body, self.stamp):  # fmt: skip
+                       self.reference_body):  # fmt: skip
             self.ax.draw_artist(artist)
-        return np.array(self.canvas.buffer_rgba())
+        picture = Image.frombuffer("RGBA", (self.size, self.size), self.canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
+        picture = picture.copy()  # the canvas's buffer is reused by the next frame
+        pen = ImageDraw.Draw(picture)
+        text = f"t = {time:.{self.decimals}f} s\nmax |e_i| = {error:.2e}"
+        box = pen.multiline_textbbox(self.stamp_at, text, font=self.stamp_font)
+        pen.rectangle((box[0] - 3, box[1] - 3, box[2] + 3, box[3] + 3), fill=(255, 255, 255, 255))
+        pen.multiline_text(self.stamp_at, text, font=self.stamp_font, fill=(0, 0, 0, 255))
+        return np.asarray(picture)
 
     def close(self) -> None:
         self.figure.clear()

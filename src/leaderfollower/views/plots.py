@@ -449,9 +449,10 @@ def _has_content(name: str, result: Result) -> bool:
     return bool((np.isfinite(data) & (data != 0)).any())
 
 
-def run_figures(result: Result, outdir: Path) -> list[Figure]:
+def run_figures(result: Result, outdir: Path, *, kinds: Sequence[str] = RUN_KINDS) -> list[Figure]:
     """Write the PNGs of one run into ``outdir`` (created if needed); filenames are relative to it.
 
+    ``kinds`` restricts the figures to some of ``RUN_KINDS`` (drawn in the order of ``RUN_KINDS``).
     ``parameter_errors.png`` is written only for the adaptive controller; ``velocity_errors.png`` and
     ``torques.png`` only when there is something to draw (never for the kinematic controller).
     """
@@ -460,6 +461,8 @@ def run_figures(result: Result, outdir: Path) -> list[Figure]:
     n = len(result.names)
     figures = []
     for name in RUN_KINDS:
+        if name not in kinds:
+            continue
         if name in ADAPTIVE_ONLY and result.controller != "adaptive":
             continue
         if name in DYNAMICS_ONLY and (result.controller == "kinematic" or not _has_content(name, result)):
