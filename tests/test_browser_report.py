@@ -15,8 +15,10 @@ import time
 from pathlib import Path
 
 import pytest
+from test_cli import scenario_text
 from test_plots import make_result
 
+from leaderfollower import cli
 from leaderfollower.views.interactive import write_page, write_plotly_js
 from leaderfollower.views.report import write_index
 
@@ -65,8 +67,12 @@ def browser():
 
 @pytest.fixture(scope="module")
 def report(tmp_path_factory) -> Path:
-    """An index and three scenario pages (kinematic, dynamic with 12 robots, adaptive), one Plotly.js."""
+    """An index and three scenario pages (kinematic, dynamic with 12 robots, adaptive), one Plotly.js,
+    and the page that ``leaderfollower run`` writes for a real 5 s simulation."""
     out = tmp_path_factory.mktemp("report")
+    scenario = out / "scenario.toml"
+    scenario.write_text(scenario_text("paper-pe-adaptive", 5.0), encoding="utf-8")
+    assert cli.main(["run", str(scenario), "--out", str(out / "simulated"), "--no-animation"]) == 0
     js = write_plotly_js(out)
     results = {
         "kinematic-run": make_result("kinematic", samples=81),
@@ -116,7 +122,7 @@ def move_slider(driver, index: int) -> None:
     time.sleep(0.3)
 
 
-@pytest.mark.parametrize("key", ["kinematic-run", "many robots", "adaptive-run"])
+@pytest.mark.parametrize("key", ["kinematic-run", "many robots", "adaptive-run", "simulated"])
 def test_a_scenario_page_renders_plays_and_moves_its_cursors(browser, report, key, tmp_path):
     page = report / key / "report.html"
     load(browser, page)
@@ -130,7 +136,9 @@ def test_a_scenario_page_renders_plays_and_moves_its_cursors(browser, report, ke
         "          div.querySelectorAll('.scatterlayer .trace').length,"
         "          div.getBoundingClientRect().height]; });"
     )
-    expected = {"kinematic-run": 4, "many robots": 6, "adaptive-run": 7}[key]  # no empty plot for kinematic
+    expected = {"kinematic-run": 4, "many robots": 6, "adaptive-run": 7, "simulated": 7}[
+        key
+    ]  # no empty plot for kinematic
     assert len(plots) == expected
     for plot_id, svgs, traces, height in plots:
         assert svgs >= 1 and height > 100, plot_id
