@@ -27,7 +27,7 @@ from matplotlib.cm import ScalarMappable
 from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure as MplFigure
-from matplotlib.ticker import FuncFormatter, LogLocator, NullLocator, SymmetricalLogLocator
+from matplotlib.ticker import FixedLocator, FuncFormatter, LogLocator, NullLocator
 
 from leaderfollower.engine.results import Result
 from leaderfollower.views.style import LEGEND_MAX, LINK_COLOR, REFERENCE_COLOR, robot_colors
@@ -241,6 +241,18 @@ def torque_linear_threshold(tau: np.ndarray) -> float:
     return float(10.0 ** np.ceil(np.log10(max(np.median(magnitude), 1e-12))))
 
 
+def symlog_ticks(threshold: float, values: np.ndarray, most: int = 4) -> list[float]:
+    """Ticks of a symmetric-log axis: 0 and ±10^k from the linear band's edge to the largest
+    ``|value|``, every decade or every other one, at most ``most`` on each side."""
+    magnitude = np.abs(np.asarray(values, dtype=float))
+    magnitude = magnitude[np.isfinite(magnitude)]
+    first = int(np.round(np.log10(threshold)))
+    last = int(np.ceil(np.log10(magnitude.max()))) if magnitude.size and magnitude.max() > threshold else first
+    step = max(1, -(-(last - first + 1) // most))
+    decades = [10.0**k for k in range(first, last + 1, step)]
+    return [-d for d in reversed(decades)] + [0.0] + decades
+
+
 def draw_torques(fig: MplFigure, result: Result) -> None:
     """Both wheel torques per robot, one axes per wheel, sharing the time axis, symmetric-log."""
     axes = fig.subplots(2, 1, sharex=True)
@@ -255,7 +267,7 @@ def draw_torques(fig: MplFigure, result: Result) -> None:
         for i, (color, (t_i, tau_i)) in enumerate(zip(_colors(n), _envelope(t, tau[:, :, wheel]), strict=True)):
             ax.plot(t_i, tau_i, color=color, linewidth=1.0, label=labels[i])
         ax.set_yscale("symlog", linthresh=threshold)
-        ax.yaxis.set_major_locator(SymmetricalLogLocator(linthresh=threshold, base=100.0))
+        ax.yaxis.set_major_locator(FixedLocator(symlog_ticks(threshold, tau[:, :, wheel])))
         ax.yaxis.set_minor_locator(NullLocator())
         ax.yaxis.set_major_formatter(FuncFormatter(power_label))
         ax.set_ylabel(rf"$\tau_{{i,{wheel + 1}}}$ [{TORQUE_UNIT}]")
