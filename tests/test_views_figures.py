@@ -98,7 +98,8 @@ def test_one_colour_per_robot_in_figures_animation_and_page():
     result = make_result("adaptive", n=5)
     colors = robot_colors(5)
     (ax,) = data_axes(drawn(plots.draw_formation_errors, result))
-    assert [to_hex(line.get_color()) for line in ax.get_lines()] == colors
+    robots = [line for line in ax.get_lines() if not line.get_label().startswith("_")]  # not the tolerance line
+    assert [to_hex(line.get_color()) for line in robots] == colors
     drawer = FrameDrawer(Formation.of(result), size=96)
     assert [to_hex(patch.get_facecolor()) for patch in drawer.bodies] == colors
     assert [to_hex(line.get_color()) for line in drawer.trails] == colors

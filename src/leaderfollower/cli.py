@@ -45,12 +45,27 @@ def write_run(result: Result, out: Path, *, animation: bool = True, plotly_js: P
     return write_views(result, out, animation=animation, plotly_js=plotly_js)
 
 
-def _report(result: Result) -> None:
+def _report(result: Result, scenario: Scenario) -> None:
+    """Print the run's table; on stderr, why it failed, or else a warning when two robots came
+    closer than ``[output] min_separation_warning`` (the exit code stays that of the run)."""
     from leaderfollower.views.report import format_summary_table  # noqa: PLC0415
 
-    print(format_summary_table(result.summary()))
-    if not result.ok:
+    summary = result.summary()
+    print(format_summary_table(summary))
+    if not result.ok:  # the one line that says why; a warning would only bury it
         print(f"leaderfollower: {result.scenario_name}: {result.message}", file=sys.stderr)
+        return
+    closest, limit = summary["min_separation"], scenario.output.min_separation_warning
+    if closest is not None and closest["distance"] is not None and closest["distance"] < limit:
+        first, second = closest["pair"]
+        print(
+            one_line(
+                f"leaderfollower: warning: {result.scenario_name}: robots {first} and {second} come within "
+                f"{closest['distance']:.3g} m of each other at t = {closest['time']:g} s "
+                f"(below [output] min_separation_warning = {limit:g} m)"
+            ),
+            file=sys.stderr,
+        )
 
 
 def _simulate(scenario: Scenario, engine: str | None) -> Result:
@@ -66,7 +81,7 @@ def command_run(args: argparse.Namespace) -> int:
     out = _output_dir(args.out)
     result = _simulate(scenario, args.engine)
     write_run(result, out, animation=not args.no_animation)
-    _report(result)
+    _report(result, scenario)
     return EXIT_OK if result.ok else EXIT_NUMERICAL_FAILURE
 
 
@@ -89,7 +104,7 @@ def command_reproduce(args: argparse.Namespace) -> int:
         results[scenario.name] = result
         written = write_run(result, out / scenario.name, animation=not args.no_animation, plotly_js=plotly_js)
         run_pages += [figure.in_folder(scenario.name) for figure in written]
-        _report(result)
+        _report(result, scenario)
     figures = paper_figures(results, out) + run_pages
     index = write_index(out, figures, {name: result.summary() for name, result in results.items()})
     print(f"wrote {index}")
@@ -131,6 +146,13 @@ def _study_spec(scenario: Scenario, args: argparse.Namespace) -> MonteCarlo:
     return spec
 
 
+def _settle_tolerance(value: float | None) -> float | None:
+    """``--settle-tolerance``: a positive, finite number (None: the scenario's own)."""
+    if value is not None and not (0.0 < value < float("inf")):
+        raise InputError(f"--settle-tolerance: expected a positive number, got {value}")
+    return value
+
+
 def command_montecarlo(args: argparse.Namespace) -> int:
     from leaderfollower.scenario.toml import load_scenario  # noqa: PLC0415
     from leaderfollower.studies.montecarlo import montecarlo, slowest_results, write_study  # noqa: PLC0415
@@ -139,7 +161,14 @@ def command_montecarlo(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     spec = _study_spec(scenario, args)
     out = _output_dir(args.out)
-    study = montecarlo(scenario, spec.runs, spec.seed, args.workers, progress=not args.no_progress)
+    study = montecarlo(
+        scenario,
+        spec.runs,
+        spec.seed,
+        args.workers,
+        progress=not args.no_progress,
+        settle_tolerance=_settle_tolerance(args.settle_tolerance),
+    )
     write_study(study, out)
     montecarlo_figures(study, slowest_results(study), out)
     summary = study.summary()
@@ -152,6 +181,133 @@ def command_montecarlo(args: argparse.Namespace) -> int:
         print("leaderfollower: interrupted; wrote the runs finished so far", file=sys.stderr)
         return EXIT_INTERRUPTED
     return EXIT_OK
+
+
+def command_list(args: argparse.Namespace) -> int:
+    from leaderfollower.scenario.bundled import bundled_scenarios  # noqa: PLC0415
+    from leaderfollower.scenario.toml import load_scenario  # noqa: PLC0415
+
+    scenarios = [load_scenario(path) for path in bundled_scenarios()]
+    width = max(len(scenario.name) for scenario in scenarios)
+    for scenario in scenarios:
+        what = f"{scenario.controller}, {len(scenario.robots)} robots, {scenario.duration:g} s"
+        print(f"{scenario.name:<{width}}  {what:<28}  {scenario.description}")
+    return EXIT_OK
+
+
+def _dask_client(args: argparse.Namespace):
+    """A client of the cluster at ``--scheduler``, or of an in-process cluster of threads."""
+    from distributed import Client, LocalCluster  # noqa: PLC0415
+
+    if args.scheduler:
+        try:
+            return Client(args.scheduler, timeout="20s"), None
+        except (OSError, TimeoutError, ValueError) as error:
+            raise InputError(f"--scheduler: cannot reach {args.scheduler}: {error}") from None
+    threads = args.workers or os.cpu_count() or 1
+    cluster = LocalCluster(n_workers=1, threads_per_worker=threads, processes=False, dashboard_address=None)
+    return Client(cluster), cluster
+
+
+def _run_sweep(sweep, args: argparse.Namespace) -> int | None:
+    """Run ``sweep`` into ``--out`` on the cluster the arguments name and summarise it; returns an
+    exit code to stop with (interrupted), or None when every chunk is on disk."""
+    from tqdm import tqdm  # noqa: PLC0415
+
+    from leaderfollower.studies.sweep import prepare, run_sweep, summarise  # noqa: PLC0415
+
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"--workers: expected a whole number >= 1, got {args.workers}")
+    out = _output_dir(args.out)
+    prepare(sweep, out, args.chunk, args.resume, create=False)  # bad input is found before a cluster starts
+    client, cluster = _dask_client(args)
+    bar = tqdm(total=len(sweep.points) * sweep.runs, unit="run", disable=args.no_progress, dynamic_ncols=True)
+    try:
+        done = prepare(sweep, out, args.chunk, args.resume)
+        written, chunks = run_sweep(sweep, out, client, args.chunk, done, progress=bar.update)
+    except KeyboardInterrupt:
+        print(
+            f"leaderfollower: interrupted; the finished chunks are in {out}; --resume finishes the sweep",
+            file=sys.stderr,
+        )
+        return EXIT_INTERRUPTED
+    finally:
+        bar.close()
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    summary = summarise(sweep, out)
+    print(f"{len(sweep.points)} points x {sweep.runs} runs: {written} of {chunks} chunks run now; wrote {summary}")
+    return None
+
+
+def command_sweep(args: argparse.Namespace) -> int:
+    from leaderfollower.studies.sweep import load_sweep  # noqa: PLC0415
+
+    stopped = _run_sweep(load_sweep(args.sweep), args)
+    return EXIT_OK if stopped is None else stopped
+
+
+def command_atlas(args: argparse.Namespace) -> int:
+    from leaderfollower.scenario.bundled import scenarios_dir  # noqa: PLC0415
+    from leaderfollower.studies.sweep import load_sweep, with_runs  # noqa: PLC0415
+    from leaderfollower.views.atlas import write_atlas  # noqa: PLC0415
+
+    sweep = load_sweep(scenarios_dir() / "sweeps" / "atlas.toml")
+    if args.runs is not None:
+        sweep = with_runs(sweep, args.runs)
+    stopped = _run_sweep(sweep, args)
+    if stopped is not None:
+        return stopped
+    print(f"wrote {write_atlas(sweep, args.out)}")
+    return EXIT_OK
+
+
+def command_sweep_plot(args: argparse.Namespace) -> int:
+    from leaderfollower.studies.sweep import read_summary  # noqa: PLC0415
+    from leaderfollower.views.sweep import heat_map  # noqa: PLC0415
+
+    header, rows = read_summary(args.dir)
+    path = heat_map(header, rows, args.x, args.y, args.metric, args.out, title=args.dir.name)
+    print(f"wrote {path}")
+    return EXIT_OK
+
+
+def command_stall_study(args: argparse.Namespace) -> int:
+    from leaderfollower.scenario.toml import load_scenario  # noqa: PLC0415
+    from leaderfollower.studies.stall import MODES, compare_laws, summary  # noqa: PLC0415
+    from leaderfollower.views.stall import stall_figures  # noqa: PLC0415
+
+    scenario = load_scenario(args.scenario)
+    if args.duration is not None:
+        if not args.duration > 0:
+            raise InputError(f"--duration: expected a positive number, got {args.duration}")
+        scenario = dataclasses.replace(scenario, duration=args.duration)
+    spec = _study_spec(scenario, args)
+    out = _output_dir(args.out)
+    outcomes = compare_laws(scenario, spec, MODES, args.workers)
+    followers = [i for i, robot in enumerate(scenario.robots) if robot.leader != "reference"]
+    found = summary(outcomes, scenario.names, followers)
+    out.mkdir(parents=True, exist_ok=True)
+    stall_figures(outcomes, scenario.names, out)
+    write_json(out / "stall.json", {"scenario": scenario.name, "runs": spec.runs, "seed": spec.seed,
+                                    "duration": scenario.duration, "laws": found})  # fmt: skip
+    for mode, law in found.items():
+        print(f"{mode:9s}  every |e_i| < 1e-2 in {100 * law['fraction_all_below_1e-2']:5.1f}% of the runs; "
+              f"worst follower {law['worst_follower_final_e']:.3g} (run {law['worst_run']})")  # fmt: skip
+    return EXIT_OK
+
+
+def _sweep_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, required=True, help="output folder (new, or the sweep's own with --resume)")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers", type=int, default=None, help="threads of the in-process cluster (default: all cores)"
+    )
+    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="an existing Dask scheduler")
+    parser.add_argument("--chunk", type=int, default=64, help="runs per task (default 64)")
+    parser.add_argument("--resume", action="store_true", help="finish an interrupted sweep in --out")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -168,7 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="simulate one scenario file",
         description="Simulate one scenario file; write results.npz, summary.json and figures into --out.",
     )
-    run.add_argument("scenario", type=Path, help="scenario file (TOML)")
+    run.add_argument("scenario", type=Path, help="scenario file (TOML) or a bundled scenario's name")
     run.add_argument("--out", type=Path, required=True, help="output folder")
     run.add_argument("--engine", **engine)
     run.add_argument("--no-animation", action="store_true", help="do not write formation.gif")
@@ -206,13 +362,75 @@ def build_parser() -> argparse.ArgumentParser:
         description="Simulate many runs from random initial conditions "
         "(the scenario's [montecarlo] table) over all cores.",
     )
-    montecarlo.add_argument("scenario", type=Path, help="scenario file (TOML)")
+    montecarlo.add_argument("scenario", type=Path, help="scenario file (TOML) or a bundled scenario's name")
     montecarlo.add_argument("--runs", type=int, default=None, help="override [montecarlo] runs")
     montecarlo.add_argument("--seed", type=int, default=None, help="override [montecarlo] seed")
     montecarlo.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
     montecarlo.add_argument("--out", type=Path, required=True, help="output folder")
+    montecarlo.add_argument(
+        "--settle-tolerance",
+        type=float,
+        default=None,
+        metavar="E",
+        help="|e| below which a robot counts as settled (overrides [output] settle_tolerance, default 1e-3)",
+    )
     montecarlo.add_argument("--no-progress", action="store_true", help="no progress bar")
     montecarlo.set_defaults(handler=command_montecarlo)
+
+    listing = commands.add_parser(
+        "list",
+        help="the bundled scenarios",
+        description="Print the bundled scenarios, one line each: name, controller, fleet, horizon, what it is. "
+        "Any of these names can be given to run or montecarlo in place of a file.",
+    )
+    listing.set_defaults(handler=command_list)
+
+    stall = commands.add_parser(
+        "stall-study",
+        help="the follower stall: the same runs under every law of the weight ρ",
+        description="Run the scenario's [montecarlo] initial conditions under rho_mode = leader, forwarded and "
+        "minimum; write stall.json (final errors, end slopes, fraction below 1e-2, ρ) and three figures.",
+    )
+    stall.add_argument("scenario", type=Path, help="scenario file (TOML) or a bundled scenario's name")
+    stall.add_argument("--runs", type=int, default=None, help="override [montecarlo] runs")
+    stall.add_argument("--seed", type=int, default=None, help="override [montecarlo] seed")
+    stall.add_argument("--duration", type=float, default=None, help="override the scenario's duration (s)")
+    stall.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
+    stall.add_argument("--out", type=Path, required=True, help="output folder")
+    stall.set_defaults(handler=command_stall_study)
+
+    sweep = commands.add_parser(
+        "sweep",
+        help="a grid of scenario settings, a Monte-Carlo study at each point, on Dask",
+        description="Run a sweep file: every point of its axes, [montecarlo] runs per point, as chunks on a Dask "
+        "cluster (in-process threads by default); each finished chunk is written at once to OUT/runs/ (Parquet).",
+    )
+    sweep.add_argument("sweep", type=Path, help="sweep file (TOML)")
+    _sweep_arguments(sweep)
+    sweep.set_defaults(handler=command_sweep)
+
+    atlas = commands.add_parser(
+        "atlas",
+        help="the stability atlas: every reference class x law of rho x controller, by Monte-Carlo",
+        description="Run the bundled atlas sweep (PE, vanishing and set-point references; rho_mode leader and "
+        "forwarded; dynamic and adaptive controllers) and write OUT/atlas.html.",
+    )
+    atlas.add_argument("--runs", type=int, default=None, help="runs per cell (default 200)")
+    _sweep_arguments(atlas)
+    atlas.set_defaults(handler=command_atlas)
+
+    sweep_plot = commands.add_parser(
+        "sweep-plot",
+        help="a heat map of a sweep's summary over two axes",
+        description="Draw one column of DIR/summary.csv (fraction_converged, settle_p50, settle_p90, "
+        "never_settled, ...) over two axes of the sweep, averaged over any other axis.",
+    )
+    sweep_plot.add_argument("dir", type=Path, help="the sweep's output folder")
+    sweep_plot.add_argument("--x", required=True, help="axis on the horizontal")
+    sweep_plot.add_argument("--y", required=True, help="axis on the vertical")
+    sweep_plot.add_argument("--metric", default="settle_p90", help="column of summary.csv (default settle_p90)")
+    sweep_plot.add_argument("--out", type=Path, required=True, help="PNG file to write")
+    sweep_plot.set_defaults(handler=command_sweep_plot)
     return parser
 
 
