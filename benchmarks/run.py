@@ -11,6 +11,9 @@
    Monte-Carlo (two threads) of the same points and runs.
 5. the sampled-data loop of a [robot_loop] scenario at 100 and 1000 Hz against the continuous run
    of the same scenario (100 s, 4 robots).
+6. the `run` command on the bundled 100 s adaptive scenario: simulation plus everything it writes
+   (figures, formation.gif, report.html) against the simulation alone, and the whole command in a
+   fresh process (imports and the compiled cache's loading included).
 """
 
 from __future__ import annotations
@@ -257,10 +260,41 @@ def sampled_loop() -> None:
             )
 
 
+def run_command() -> None:
+    import subprocess  # noqa: PLC0415
+    import tempfile  # noqa: PLC0415
+
+    from leaderfollower.cli import write_run  # noqa: PLC0415
+
+    print("6. `run` on paper-pe-adaptive (100 s): outputs against the simulation alone")
+    scenario = lf.load_scenario(bundled_scenario("paper-pe-adaptive"))
+    with tempfile.TemporaryDirectory() as folder:
+        write_run(lf.simulate(scenario), Path(folder) / "warm")  # compile / load the cache, fonts
+        simulation = outputs = np.inf
+        for k in range(REPEATS):
+            start = time.perf_counter()
+            result = lf.simulate(scenario)
+            middle = time.perf_counter()
+            write_run(result, Path(folder) / f"run{k}")
+            end = time.perf_counter()
+            simulation, outputs = min(simulation, middle - start), min(outputs, end - middle)
+        command = np.inf
+        for k in range(3):
+            start = time.perf_counter()
+            command_line = [sys.executable, "-m", "leaderfollower.cli", "run"]
+            command_line += [str(bundled_scenario("paper-pe-adaptive")), "--out", str(Path(folder) / f"cli{k}")]
+            subprocess.run(command_line, check=True, capture_output=True)
+            command = min(command, time.perf_counter() - start)
+    print(f"   simulation {simulation * 1e3:7.1f} ms   figures + formation.gif + report.html {outputs * 1e3:7.1f} ms"
+          f"   ratio {outputs / simulation:.1f}x")  # fmt: skip
+    print(f"   simulation + outputs {simulation + outputs:.2f} s (target < 2 s);"
+          f" the whole command in a fresh process {command:.2f} s")  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", type=int, default=200, help="runs per Monte-Carlo measurement")
-    parser.add_argument("--only", choices=("single", "throughput", "scaling", "sweep", "sampled"), default=None)
+    parser.add_argument("--only", choices=("single", "throughput", "scaling", "sweep", "sampled", "run"), default=None)
     args = parser.parse_args()
     if args.only in (None, "single"):
         single_run()
@@ -272,6 +306,8 @@ def main() -> None:
         sweep_overhead(args.runs // 2)
     if args.only in (None, "sampled"):
         sampled_loop()
+    if args.only in (None, "run"):
+        run_command()
 
 
 if __name__ == "__main__":

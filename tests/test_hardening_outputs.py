@@ -23,7 +23,7 @@ from leaderfollower.scenario.bundled import bundled_scenario
 TIMEOUT = 300
 RUN_FILES = {
     "results.npz", "summary.json", "reference_velocities.png", "formation_errors.png", "velocity_errors.png",
-    "paths.png", "torques.png", "rho.png",
+    "paths.png", "torques.png", "rho.png", "formation.gif", "report.html", "plotly.min.js",
 }  # fmt: skip
 
 
@@ -164,6 +164,8 @@ def test_a_second_run_into_one_folder_is_refused_and_with_force_leaves_no_file_o
     assert not (out / "parameter_errors.png").exists()
     assert listing(out) == RUN_FILES | {MANIFEST}
     assert json.loads((out / "summary.json").read_text())["controller"] == "dynamic"
+    # every file is in the manifest, those the second process drew (animation, torques, ρ) too
+    assert {entry["path"] for entry in manifest(out)["files"]} == RUN_FILES
     for entry in manifest(out)["files"]:
         import hashlib
 

@@ -51,15 +51,24 @@ def _output_dir(path: Path) -> Path:
     return path
 
 
-def write_run(result: Result, out: Path, summary: dict | None = None) -> list:
-    """Write what ``leaderfollower run`` writes for one result into ``out``: npz, summary, figures
-    (``summary``: the result's summary when already computed)."""
-    from leaderfollower.views.plots import run_figures  # noqa: PLC0415 (Matplotlib only when figures are drawn)
+def write_run(
+    result: Result,
+    out: Path,
+    summary: dict | None = None,
+    *,
+    animation: bool = True,
+    plotly_js: Path | None = None,
+) -> list:
+    """Write what ``leaderfollower run`` writes for one result into ``out``: npz, summary, figures,
+    ``formation.gif`` (unless not ``animation``) and the interactive ``report.html``, whose Plotly.js
+    is ``plotly_js`` (written into ``out`` when None); ``summary``: the result's summary when
+    already computed."""
+    from leaderfollower.views.run_views import write_views  # noqa: PLC0415 (Matplotlib only when figures are drawn)
 
     out.mkdir(parents=True, exist_ok=True)
     result.save(out / "results.npz")
     write_json(out / "summary.json", result.summary() if summary is None else summary)
-    return run_figures(result, out)
+    return write_views(result, out, animation=animation, plotly_js=plotly_js)
 
 
 def _report(result: Result, scenario: Scenario, summary: dict | None = None) -> None:
@@ -99,7 +108,7 @@ def command_run(args: argparse.Namespace) -> int:
     with OutputFolder(out, "run", args.force):
         result = _simulate(scenario, args.engine)
         summary = result.summary()
-        write_run(result, out, summary)
+        write_run(result, out, summary, animation=not args.no_animation)
     _report(result, scenario, summary)
     return EXIT_OK if result.ok else EXIT_NUMERICAL_FAILURE
 
@@ -107,6 +116,7 @@ def command_run(args: argparse.Namespace) -> int:
 def command_reproduce(args: argparse.Namespace) -> int:
     from leaderfollower.scenario.bundled import bundled_scenarios  # noqa: PLC0415
     from leaderfollower.scenario.toml import load_scenario  # noqa: PLC0415
+    from leaderfollower.views.interactive import write_plotly_js  # noqa: PLC0415
     from leaderfollower.views.plots import Figure, paper_figures  # noqa: PLC0415
     from leaderfollower.views.report import write_index  # noqa: PLC0415
 
@@ -116,18 +126,43 @@ def command_reproduce(args: argparse.Namespace) -> int:
     summaries: dict[str, dict] = {}
     run_pages: list[Figure] = []
     with OutputFolder(out, "reproduce", args.force):
+        plotly_js = write_plotly_js(out)
         for scenario in scenarios:
             print(f"== {scenario.name}", flush=True)
             result = _simulate(scenario, args.engine)
             results[scenario.name] = result
             summaries[scenario.name] = summary = result.summary()
-            run_pages += [figure.in_folder(scenario.name) for figure in write_run(result, out / scenario.name, summary)]
+            written = write_run(
+                result, out / scenario.name, summary, animation=not args.no_animation, plotly_js=plotly_js
+            )
+            run_pages += [figure.in_folder(scenario.name) for figure in written]
             _report(result, scenario, summary)
         figures = paper_figures(results, out) + run_pages
         index = write_index(out, figures, summaries)
     print(f"wrote {index}")
     failed = [name for name, result in results.items() if not result.ok]
     return EXIT_NUMERICAL_FAILURE if failed else EXIT_OK
+
+
+def command_animate(args: argparse.Namespace) -> int:
+    from leaderfollower.views.animation import check_options, write_animation  # noqa: PLC0415
+
+    try:
+        check_options(args.out, args.fps, args.speed, args.trail, args.size)
+    except ValueError as error:
+        raise InputError(str(error)) from None
+    _output_dir(args.out.parent if str(args.out.parent) else Path("."))
+    if args.out.is_dir():
+        raise InputError(f"--out: expected a file name ending in .gif or .mp4, but {args.out} is a folder")
+    try:
+        result = Result.load(args.results)
+    except Exception as error:  # noqa: BLE001 (any unreadable file is bad input, named in one line)
+        raise InputError(f"{args.results}: cannot read a results file: {error}") from None
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    count = write_animation(result, args.out, fps=args.fps, speed=args.speed, trail=args.trail, size=args.size,
+                            progress=not args.no_progress)  # fmt: skip
+    print(f"wrote {args.out} ({count} frames)")
+    return EXIT_OK
 
 
 def _study_spec(scenario: Scenario, args: argparse.Namespace) -> MonteCarlo:
@@ -408,6 +443,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", type=Path, required=True, help="output folder")
     run.add_argument("--force", action="store_true", help=FORCE_HELP)
     run.add_argument("--engine", **engine)
+    run.add_argument("--no-animation", action="store_true", help="do not write formation.gif")
     run.set_defaults(handler=command_run)
 
     reproduce = commands.add_parser(
@@ -419,7 +455,23 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--out", type=Path, required=True, help="output folder")
     reproduce.add_argument("--force", action="store_true", help=FORCE_HELP)
     reproduce.add_argument("--engine", **engine)
+    reproduce.add_argument("--no-animation", action="store_true", help="do not write formation.gif")
     reproduce.set_defaults(handler=command_reproduce)
+
+    animate = commands.add_parser(
+        "animate",
+        help="animate a results file (MP4 or GIF)",
+        description="Write an animation of the formation of RESULTS.npz: MP4 or GIF by the extension of --out. "
+        "One frame every SPEED/FPS simulated seconds, from t = 0 to the final time.",
+    )
+    animate.add_argument("results", type=Path, help="results.npz written by run or reproduce")
+    animate.add_argument("--out", type=Path, required=True, help="animation file, .mp4 or .gif")
+    animate.add_argument("--fps", type=float, default=20.0, help="frames per second of the video (default 20)")
+    animate.add_argument("--speed", type=float, default=5.0, help="simulated seconds per video second (default 5)")
+    animate.add_argument("--trail", type=float, default=10.0, help="seconds of trail behind each robot (default 10)")
+    animate.add_argument("--size", type=int, default=800, help="width and height in pixels (default 800)")
+    animate.add_argument("--no-progress", action="store_true", help="no progress bar")
+    animate.set_defaults(handler=command_animate)
 
     montecarlo = commands.add_parser(
         "montecarlo",

@@ -41,6 +41,7 @@ _FILE_FLAGS = os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC
 _HASH_CHUNK = 1 << 20
 
 _active: OutputFolder | None = None
+_written_in_child: list[Path] | None = None  # see detach_for_child
 
 
 class OutputError(InputError):
@@ -235,7 +236,32 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[BinaryIO], None]
         _write_at(fd, path.name, writer)
     finally:
         os.close(fd)
+    if _written_in_child is not None:
+        _written_in_child.append(Path(os.path.abspath(path)))
     return path
+
+
+def detach_for_child() -> None:
+    """In a forked child process: write files without the parent's manifest (its copy would race
+    the parent's), remembering their paths for :func:`written_in_child`."""
+    global _active, _written_in_child
+    _active = None
+    _written_in_child = []
+
+
+def written_in_child() -> list[Path]:
+    """The files this (detached) child wrote, for the parent to :func:`adopt`."""
+    return list(_written_in_child or [])
+
+
+def adopt(paths: list[Path]) -> None:
+    """Record in the active manifest the files a child process wrote (and renamed into place)."""
+    if _active is None:
+        return
+    for path in paths:
+        relative = _active.relative(path)
+        if relative is not None:
+            _active.record(relative, _active.folder_fd(relative[:-1], create=False))
 
 
 class StreamedFile:
