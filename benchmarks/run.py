@@ -7,6 +7,7 @@
    controller, with all cores against one.
 3. scaling in N: wall time of one vector-field evaluation per robot at N = 4 ... 1000, relative
    to N = 64.
+4. ``Result.summary()`` of 1000 robots and 10 001 samples, against one pass over ``|e|``.
 """
 
 from __future__ import annotations
@@ -182,10 +183,45 @@ def scaling() -> None:
     print(f"   spread from N = 64 on: {flat:.2f}x   (target <= 1.3x)")
 
 
+def summary_cost() -> None:
+    """``Result.summary()`` of a 1000-robot, 10 001-sample result (issue 9: it was O(N²·T)), against
+    one pass over the formation errors ``|e|`` measured in the same run."""
+    from leaderfollower.engine.results import Result  # noqa: PLC0415
+
+    print("4. Result.summary() of N = 1000 robots, T = 10 001 samples (random arrays)")
+    robots, samples = 1000, 10_001
+    rng = np.random.default_rng(0)
+    fields = {name: rng.normal(size=(samples, robots)) for name in ("x", "y", "theta", "v", "omega", "rho")}
+    result = Result(
+        scenario_name="bench", controller="adaptive", t=np.linspace(0.0, 500.0, samples),
+        names=np.array([f"r{i}" for i in range(robots)]), leaders=np.array(["reference"] * robots),
+        e=rng.normal(size=(samples, robots, 3)), eta_tilde=rng.normal(size=(samples, robots, 2)),
+        tau=rng.normal(size=(samples, robots, 2)), theta_hat=rng.normal(size=(samples, robots, 3)),
+        reference=rng.normal(size=(samples, 5)), params=rng.normal(size=(robots, 3)), **fields,
+    )  # fmt: skip
+    result.summary()  # compile the outcome pass
+    best, one_pass = np.inf, np.inf
+    for _ in range(3):
+        start = time.perf_counter()
+        result.summary()
+        best = min(best, time.perf_counter() - start)
+        start = time.perf_counter()
+        np.linalg.norm(result.e, axis=-1)
+        one_pass = min(one_pass, time.perf_counter() - start)
+    start = time.perf_counter()
+    for i in range(20):  # the former summary: a full (T, N) norm per robot, for 20 robots
+        float(result.velocity_error_norm[-1, i])
+    former = (time.perf_counter() - start) / 20 * robots
+    print(
+        f"   summary() {best:.3f} s = {best / one_pass:.1f}x one pass over |e| ({one_pass:.3f} s); "
+        f"the former per-robot norms alone: ~{former:.1f} s   (target < 1 s)"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", type=int, default=200, help="runs per Monte-Carlo measurement")
-    parser.add_argument("--only", choices=("single", "throughput", "scaling"), default=None)
+    parser.add_argument("--only", choices=("single", "throughput", "scaling", "summary"), default=None)
     args = parser.parse_args()
     if args.only in (None, "single"):
         single_run()
@@ -193,6 +229,8 @@ def main() -> None:
         throughput(args.runs)
     if args.only in (None, "scaling"):
         scaling()
+    if args.only in (None, "summary"):
+        summary_cost()
 
 
 if __name__ == "__main__":
