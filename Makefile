@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/leaderfollower reproduce --out out
+	$(BIN)/leaderfollower reproduce --out out --force
 
 test: $(STAMP)
 	$(BIN)/ruff check .

@@ -185,3 +185,25 @@ def test_more_than_a_billion_runs_is_exit_2(how, tmp_path):
     assert len(proc.stderr.splitlines()) == 1 and "runs" in proc.stderr
     assert time.monotonic() - start < 30
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("key", ["controller", "solver.engine"])
+def test_a_huge_value_is_not_echoed_whole(key, tmp_path):
+    text = base_text()
+    huge = "z" * 100_000
+    if key == "controller":
+        text = text.replace('controller = "dynamic"', f'controller = "{huge}"')
+    else:
+        text = text.replace("atol = 1e-10", f'atol = 1e-10\nengine = "{huge}"')
+    assert huge in text
+    (tmp_path / "s.toml").write_text(text)
+    proc = subprocess.run(
+        [sys.executable, "-m", "leaderfollower.cli", "run", "s.toml", "--out", "out"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    assert len(proc.stderr.splitlines()) == 1 and len(proc.stderr) <= 401 + len("leaderfollower: error: ")
+    assert key.split(".")[-1] in proc.stderr

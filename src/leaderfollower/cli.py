@@ -228,12 +228,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``leaderfollower`` command; returns the exit code."""
     args = build_parser().parse_args(argv)
     previous = signal.signal(signal.SIGTERM, _terminate) if _in_main_thread() else None
-    # Overflow in a diverged run's numbers is reported by its status, in one line; not as warnings.
-    warnings.filterwarnings("ignore", category=RuntimeWarning)
     try:
-        return args.handler(args)
+        with warnings.catch_warnings():
+            # Overflow in a diverged run's numbers is reported by its status, in one line, not as warnings.
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return args.handler(args)
     except InputError as error:
-        print(f"leaderfollower: error: {one_line(str(error))}", file=sys.stderr)
+        print(f"leaderfollower: error: {_bounded(one_line(str(error)))}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except OSError as error:  # the output could not be written (disk full, permissions, ...)
         print(f"leaderfollower: error: {describe_write_error(error)}", file=sys.stderr)
@@ -252,6 +253,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         if argv is None and _in_main_thread():  # the command is over: a late Ctrl-C changes nothing
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
+MESSAGE_MAX = 400
+"""The longest error line printed: a huge value quoted by a message is cut, not echoed."""
+
+
+def _bounded(message: str) -> str:
+    return message if len(message) <= MESSAGE_MAX else message[: MESSAGE_MAX - 3] + "..."
 
 
 def _in_main_thread() -> bool:
