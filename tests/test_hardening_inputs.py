@@ -14,12 +14,15 @@ import pytest
 from leaderfollower.scenario.bundled import bundled_scenario
 from leaderfollower.scenario.toml import MAX_FILE_BYTES
 
-# Runs the command line in a child and prints its exit code and peak resident memory (kB).
+# Runs the command line in a child and prints its exit code and peak resident memory (kB): VmHWM
+# of /proc (ru_maxrss would keep the high-water mark of the forked test process across exec).
 MEASURE = """
-import resource, sys
+import sys
 from leaderfollower import cli
 code = cli.main(sys.argv[1:])
-print(code, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, flush=True)
+with open("/proc/self/status") as stream:
+    peak = next(line.split()[1] for line in stream if line.startswith("VmHWM:"))
+print(code, peak, flush=True)
 """
 
 
@@ -66,6 +69,7 @@ def hostile(kind: str, tmp_path: Path) -> Path:
 KINDS = ["dev-zero", "fifo", "directory", "100-MiB"]
 
 
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs /proc to read peak memory")
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("role", ["scenario", "table"])
 def test_a_hostile_file_is_exit_2_within_5_s_and_200_mb(kind, role, tmp_path):
