@@ -433,7 +433,9 @@ class OutputFolder:
             with contextlib.suppress(OSError, OutputError):
                 parent = self.folder_fd(relative[:-1], create=False)
                 os.rmdir(relative[-1], dir_fd=parent)
-                self._fds.pop(tuple(relative), None)
+                stale = self._fds.pop(tuple(relative), None)
+                if stale is not None:
+                    os.close(stale)
 
     def _remove_stale_temps(self, relative: tuple[str, ...]) -> None:
         fd = self.folder_fd(relative, create=False)
