@@ -15,15 +15,19 @@ from leaderfollower.scenario.bundled import bundled_scenario
 from leaderfollower.scenario.toml import MAX_FILE_BYTES
 
 # Runs the command line in a child and prints its exit code, peak resident memory (kB) and the
-# processor time it used (s): processor time, not wall time, so that a loaded machine (CI shares
-# its two cores) cannot fail the test, while a read of /dev/zero, which burns processor time, does;
-# a hang (a FIFO opened for reading blocks without using the processor) hits the wall timeout.
+# processor time it used (s). The memory is VmHWM of /proc (ru_maxrss would keep the high-water
+# mark of the forked test process across exec). Processor time, not wall time, so that a loaded
+# machine (CI shares its two cores) cannot fail the test, while a read of /dev/zero, which burns
+# processor time, does; a hang (a FIFO opened for reading blocks without using the processor)
+# hits the wall timeout.
 MEASURE = """
 import resource, sys
 from leaderfollower import cli
 code = cli.main(sys.argv[1:])
 usage = resource.getrusage(resource.RUSAGE_SELF)
-print(code, usage.ru_maxrss, usage.ru_utime + usage.ru_stime, flush=True)
+with open("/proc/self/status") as stream:
+    peak = next(line.split()[1] for line in stream if line.startswith("VmHWM:"))
+print(code, peak, usage.ru_utime + usage.ru_stime, flush=True)
 """
 WALL_TIMEOUT = 60.0
 
@@ -69,6 +73,7 @@ def hostile(kind: str, tmp_path: Path) -> Path:
 KINDS = ["dev-zero", "fifo", "directory", "100-MiB"]
 
 
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs /proc to read peak memory")
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("role", ["scenario", "table"])
 def test_a_hostile_file_is_exit_2_within_5_s_and_200_mb(kind, role, tmp_path):
@@ -189,3 +194,25 @@ def test_more_than_a_billion_runs_is_exit_2(how, tmp_path):
     assert len(proc.stderr.splitlines()) == 1 and "runs" in proc.stderr
     assert time.monotonic() - start < 30
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("key", ["controller", "solver.engine"])
+def test_a_huge_value_is_not_echoed_whole(key, tmp_path):
+    text = base_text()
+    huge = "z" * 100_000
+    if key == "controller":
+        text = text.replace('controller = "dynamic"', f'controller = "{huge}"')
+    else:
+        text = text.replace("atol = 1e-10", f'atol = 1e-10\nengine = "{huge}"')
+    assert huge in text
+    (tmp_path / "s.toml").write_text(text)
+    proc = subprocess.run(
+        [sys.executable, "-m", "leaderfollower.cli", "run", "s.toml", "--out", "out"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    assert len(proc.stderr.splitlines()) == 1 and len(proc.stderr) <= 401 + len("leaderfollower: error: ")
+    assert key.split(".")[-1] in proc.stderr
