@@ -55,6 +55,7 @@ def plain_sampled_loop(
     substep: float = 5e-3,
     normalized: bool = False,
     bounds: np.ndarray | None = None,
+    rho_mode: str = "leader",
 ) -> dict[str, np.ndarray]:
     """Run the loop; returns per-sample ``t`` (K,), ``states`` (K, N, 5) at the samples, ``tau``
     (K, N, 2) held torques (for the kinematic law: the velocity commands), ``rho``, ``theta_hat``
@@ -100,14 +101,17 @@ def plain_sampled_loop(
             if leader < 0:
                 stamp, leader_pose = t, pose_r.copy()
                 eta_l, eta_l_dot = np.array([v_r, w_r]), np.array([v_r_dot, w_r_dot])
+                eta_forwarded = eta_l
             else:
                 message = sent[leader][max(k - delay, 0)]
                 stamp, leader_pose, eta_l, eta_l_dot = message[0], message[1:4], message[4:6], message[6:8]
+                eta_forwarded = message[8:10]
             e = formation_errors(leader_pose, np.array([x, y, theta]), offsets[i])
             eta_star = virtual_controls(e, eta_l, rho[i], p, kx, ky, ktheta)
             eta = eta_star if controller == "kinematic" else np.array([v, w])
             e_dot = error_dynamics(e, eta, eta_l)
-            F = weight_function_F(eta_l, F_threshold)
+            F_leader, F_reference = weight_function_F(eta_l, F_threshold), weight_function_F(eta_forwarded, F_threshold)
+            F = {"leader": F_leader, "forwarded": F_reference, "minimum": min(F_leader, F_reference)}[rho_mode]
             rho_dot = -F * rho[i]
             eta_star_dot = virtual_controls_derivative(
                 e, e_dot, eta_l, eta_l_dot, rho[i], rho_dot, p, p_dot, kx, ky, ktheta
@@ -137,7 +141,7 @@ def plain_sampled_loop(
                 held[i] = B[i] @ tau
                 acceleration = np.linalg.solve(M_nominal, held[i] - C_nominal @ eta)
                 velocity = eta
-            sent[i].append(np.array([t, x, y, theta, *velocity, *acceleration]))
+            sent[i].append(np.array([t, x, y, theta, *velocity, *acceleration, *eta_forwarded]))
             stamps[i] = stamp
             rho[i] = rho[i] * math.exp(-F * period)
         out["t"].append(t)

@@ -52,13 +52,19 @@ def plain_run(scenario: lf.Scenario, **extra) -> dict[str, np.ndarray]:
         scenario.duration,
         loop.torque_limit,
         loop.delay_samples,
+        rho_mode=scenario.excitation.rho_mode,
         **extra,
     )
 
 
-@pytest.mark.parametrize("controller", ["dynamic", "adaptive", "kinematic"])
-def test_the_compiled_loop_agrees_with_a_plain_implementation_on_a_random_tree(controller):
+@pytest.mark.parametrize(
+    ("controller", "rho_mode"),
+    [("dynamic", "leader"), ("adaptive", "leader"), ("kinematic", "leader"),
+     ("dynamic", "forwarded"), ("adaptive", "forwarded"), ("kinematic", "minimum")],
+)  # fmt: skip
+def test_the_compiled_loop_agrees_with_a_plain_implementation_on_a_random_tree(controller, rho_mode):
     scenario = random_tree_scenario(controller, duration=5.0)
+    scenario = dataclasses.replace(scenario, excitation=dataclasses.replace(scenario.excitation, rho_mode=rho_mode))
     extra = {}
     loop = {"rate_hz": 50.0, "torque_limit": 5.0, "delay_samples": 2}
     if controller == "adaptive":  # forward Euler with these random gains drives Θ̂ to hundreds, chaotically
@@ -210,12 +216,14 @@ def test_the_adaptive_law_removes_the_error_that_wrong_nominal_parameters_leave(
     assert np.all(np.linalg.norm(adaptive.theta_hat[-1] - truth, axis=1) < 0.8 * np.linalg.norm(truth, axis=1))
 
 
-@pytest.mark.parametrize("acceleration", ["message", "estimate"])
-def test_the_controller_object_stepped_by_hand_follows_the_simulated_loop(paper, acceleration):
+@pytest.mark.parametrize(("acceleration", "rho_mode"), [("message", "leader"), ("estimate", "leader"),
+                                                       ("message", "forwarded")])  # fmt: skip
+def test_the_controller_object_stepped_by_hand_follows_the_simulated_loop(paper, acceleration, rho_mode):
     rate, duration, h = 100.0, 3.0, 1e-4
     scenario = with_loop(
         paper("paper-pe-dynamic"), duration=duration, rate_hz=rate, torque_limit=20.0, leader_acceleration=acceleration
     )
+    scenario = dataclasses.replace(scenario, excitation=dataclasses.replace(scenario.excitation, rho_mode=rho_mode))
     scenario = dataclasses.replace(scenario, output=lf.Output(dt=0.01))
     simulated = lf.simulate(scenario)
     names = scenario.names
@@ -392,3 +400,18 @@ def test_a_divergence_at_the_first_sample_keeps_the_initial_state(paper):
     assert result.t.tolist() == [0.0]
     assert result.x[0].tolist() == [r.initial.x for r in scenario.robots]
     assert result.summary()["status"] == "diverged"
+
+
+def test_the_forwarded_law_keeps_the_followers_weights_at_the_reference_s_in_the_sampled_loop(paper):
+    """Behind the vanishing reference the followers' ρ collapse under the paper's law, and stay at
+    R1's under the forwarded one: the reference's velocity really travels in the messages."""
+    base = with_loop(paper("paper-vanishing-dynamic"), duration=10.0, rate_hz=100.0, torque_limit=50.0)
+    rho = {}
+    for mode in ("leader", "forwarded"):
+        scenario = dataclasses.replace(base, excitation=dataclasses.replace(base.excitation, rho_mode=mode))
+        result = lf.simulate(scenario)
+        assert result.ok, result.message
+        rho[mode] = result.rho[-1]
+    assert np.all(rho["leader"][1:] < 1e-3 * rho["leader"][0])
+    np.testing.assert_allclose(rho["forwarded"], rho["forwarded"][0], rtol=1e-12)
+    assert rho["forwarded"][0] == pytest.approx(rho["leader"][0], rel=1e-12)  # R1 follows the reference either way

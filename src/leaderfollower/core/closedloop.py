@@ -21,9 +21,7 @@ from leaderfollower.core.layout import (
     OMEGA,
     REFERENCE_SIZE,
     RHO,
-    RHO_FORWARDED,
     RHO_KINEMATIC,
-    RHO_LEADER,
     STRIDE,
     THETA,
     THETA_HAT,
@@ -109,7 +107,7 @@ def fleet_rhs(t: float, y: np.ndarray, fleet: FleetArrays, dy: np.ndarray, signa
         else:
             v, w = y[base + V], y[base + OMEGA]
         ed_th, ed_x, ed_y = control.error_rates(e_th, e_x, e_y, v, w, v_l, w_l)
-        rho_dot = -rho_gain(fleet.rho_mode, v_l, w_l, v_r, w_r, fleet.f_threshold) * rho
+        rho_dot = -control.rho_gain(fleet.rho_mode, v_l, w_l, v_r, w_r, fleet.f_threshold) * rho
         vd_s, wd_s = control.virtual_control_rate(
             e_th, e_x, e_y, ed_th, ed_x, ed_y, v_l, w_l, v_l_dot, w_l_dot, rho, rho_dot, p, p_dot, kx, ky, kth
         )
@@ -145,17 +143,6 @@ def fleet_rhs(t: float, y: np.ndarray, fleet: FleetArrays, dy: np.ndarray, signa
         row[TAU], row[TAU + 1] = tau1, tau2
         row[ACCEL], row[ACCEL + 1] = a_v, a_w
         row[RHO_DOT] = rho_dot
-
-
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def rho_gain(mode: int, v_l: float, w_l: float, v_r: float, w_r: float, threshold: float) -> float:
-    """``F`` of (11)-(12) for the weight ρ of a robot: of its leader's actual velocity ``η_l`` (the
-    paper's law), of the reference's velocity ``η_r`` forwarded down the tree, or the smaller."""
-    if mode == RHO_LEADER:
-        return control.weight_gain(v_l, w_l, threshold)
-    if mode == RHO_FORWARDED:
-        return control.weight_gain(v_r, w_r, threshold)
-    return min(control.weight_gain(v_l, w_l, threshold), control.weight_gain(v_r, w_r, threshold))
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from leaderfollower.core.layout import RHO_FORWARDED, RHO_LEADER
 from leaderfollower.core.model import coriolis_term, inertia_times
 
 _SERIES_BELOW = 2e-2  # |s| under which sinc and its derivative use their Taylor series
@@ -181,3 +182,14 @@ def adaptive_control(
         -gamma * (f12 * v_tilde + f22 * omega_tilde),
         -gamma * (f13 * v_tilde + f23 * omega_tilde),
     )
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def rho_gain(mode: int, v_l: float, w_l: float, v_r: float, w_r: float, threshold: float) -> float:
+    """``F`` of (11)-(12) for the weight ρ of a robot: of its leader's actual velocity ``η_l`` (the
+    paper's law), of the reference's velocity ``η_r`` forwarded down the tree, or the smaller."""
+    if mode == RHO_LEADER:
+        return weight_gain(v_l, w_l, threshold)
+    if mode == RHO_FORWARDED:
+        return weight_gain(v_r, w_r, threshold)
+    return min(weight_gain(v_l, w_l, threshold), weight_gain(v_r, w_r, threshold))

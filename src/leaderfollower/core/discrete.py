@@ -66,6 +66,7 @@ def sample_update(
     p: float,
     p_dot: float,
     f_threshold: float,
+    rho_mode: int,
     period: float,
     torque_limit: float,
     adaptation: int,
@@ -76,7 +77,8 @@ def sample_update(
     """One sample of the discrete-time law for one robot; writes the row ``out`` (OUT_COLUMNS).
 
     ``own`` is the robot's measured ``(x, y, θ, v, ω)`` (v, ω ignored by the kinematic law, which
-    takes ``η = η*``); ``leader`` is ``(x_l, y_l, θ_l, v_l, ω_l, v̇_l, ω̇_l)``; ``nominal`` the
+    takes ``η = η*``); ``leader`` is ``(x_l, y_l, θ_l, v_l, ω_l, v̇_l, ω̇_l, v_r, ω_r)``, the last two the
+    reference's velocity as the leader forwards it (used by ``rho_mode`` forwarded and minimum); ``nominal`` the
     ``m1, m2, c`` the known-parameter law (22) believes and the robot's own model for the sent
     acceleration; ``gains`` ``kx, ky, kθ, kd, γ``; ``theta_hat`` the estimate ``Θ̂_k`` (adaptive);
     ``low, high`` the projection box of ``Θ̂`` (±inf: none); ``torque_limit`` inf for none.
@@ -92,7 +94,7 @@ def sample_update(
     else:
         v, w = own[3], own[4]
     ed_th, ed_x, ed_y = control.error_rates(e_th, e_x, e_y, v, w, v_l, w_l)
-    gain_f = control.weight_gain(v_l, w_l, f_threshold)
+    gain_f = control.rho_gain(rho_mode, v_l, w_l, leader[7], leader[8], f_threshold)
     rho_dot = -gain_f * rho
     vd_s, wd_s = control.virtual_control_rate(
         e_th, e_x, e_y, ed_th, ed_x, ed_y, v_l, w_l, v_l_dot, w_l_dot, rho, rho_dot, p, p_dot, kx, ky, kth

@@ -59,7 +59,7 @@ PLANT_FIELDS = ("x", "y", "theta", "v", "omega")
 PLANT_STRIDE = len(PLANT_FIELDS)
 CONTROLLER_FIELDS = ("rho", "m1_hat", "m2_hat", "c_hat", "tau_1", "tau_2")
 """Per-robot quantities checked at each sample after the plant's: a bad one is reported by name."""
-MESSAGE_SIZE = 8  # t, x, y, θ, v, ω, v̇, ω̇
+MESSAGE_SIZE = 10  # t, x, y, θ, v, ω, v̇, ω̇, and the reference's v_r, ω_r the sender forwards
 HELD_COLUMNS = 8  # τ1, τ2, ρ_k, Θ̂_k (3), v*_k, ω*_k: the controller's values in effect
 TRACE_COLUMNS = 15  # stamp of the leader message used, measured state (5), τ (2), ρ_k, Θ̂_k (3), lost, command (2)
 MESSAGE, ESTIMATE = 0, 1
@@ -219,7 +219,7 @@ def run_samples(
     rows = noise.shape[0]
     out = np.empty(OUT_COLUMNS)
     own = np.empty(PLANT_STRIDE)
-    leader = np.empty(7)
+    leader = np.empty(9)
     due = np.zeros(n, dtype=np.bool_)
     k1, k2, k3, k4 = np.empty(y.size), np.empty(y.size), np.empty(y.size), np.empty(y.size)
     work, y_new, y_part = np.empty(y.size), np.empty(y.size), np.empty(y.size)
@@ -252,6 +252,7 @@ def run_samples(
             if parent < 0:
                 leader[0], leader[1], leader[2] = y[0], y[1], y[2]
                 leader[3], leader[4], leader[5], leader[6] = v_r, w_r, v_r_dot, w_r_dot
+                leader[7], leader[8] = v_r, w_r  # computed on board: exact
                 stamp = t
             else:
                 sent = next_k[parent] - 1 - loop.delay  # the leader's newest sample is next_k - 1
@@ -266,6 +267,7 @@ def run_samples(
                 stamp = msg[0]
                 for j in range(5):
                     leader[j] = msg[1 + j]
+                leader[7], leader[8] = msg[8], msg[9]
                 if loop.acceleration_mode == MESSAGE:
                     leader[5], leader[6] = msg[6], msg[7]
                 elif count[i] >= 2:
@@ -289,6 +291,7 @@ def run_samples(
                 p,
                 p_dot,
                 fleet.f_threshold,
+                fleet.rho_mode,
                 period,
                 loop.torque_limit,
                 loop.adaptation,
@@ -319,6 +322,7 @@ def run_samples(
             else:
                 slot[4], slot[5] = own[3], own[4]
             slot[6], slot[7] = out[OUT_ACCEL], out[OUT_ACCEL + 1]
+            slot[8], slot[9] = leader[7], leader[8]  # forwarded to this robot's followers
             if k == 0:
                 first[i, :] = slot
             rho[i] = out[OUT_RHO_NEXT]

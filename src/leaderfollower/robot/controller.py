@@ -35,7 +35,7 @@ from leaderfollower.core.discrete import (
     OUT_THETA_HAT_NEXT,
     sample_update,
 )
-from leaderfollower.core.layout import ADAPTIVE, CONTROLLER_CODES, KINEMATIC
+from leaderfollower.core.layout import ADAPTIVE, CONTROLLER_CODES, KINEMATIC, RHO_MODE_CODES
 from leaderfollower.signals.expressions import compile_expression, evaluate_bank, pack_signals
 
 GAIN_NAMES = ("kx", "ky", "ktheta", "kd", "gamma")
@@ -58,7 +58,9 @@ class LeaderMessage:
     """What a leader sends its followers at one of its samples.
 
     ``t`` is the leader's time stamp; ``v_dot, omega_dot`` its acceleration, or None when it does
-    not send one (the follower then estimates it from the last two messages).
+    not send one (the follower then estimates it from the last two messages); ``v_r, omega_r`` the
+    reference's velocity the leader forwards (``[excitation] rho_mode`` forwarded and minimum), or
+    None: then the message's own ``v, omega`` stand for it (a message from the reference itself).
     """
 
     t: float
@@ -69,6 +71,8 @@ class LeaderMessage:
     omega: float
     v_dot: float | None = None
     omega_dot: float | None = None
+    v_r: float | None = None
+    omega_r: float | None = None
 
 
 def _numbers(values: Mapping[str, float] | Sequence[float], names: tuple[str, ...], what: str) -> np.ndarray:
@@ -105,6 +109,7 @@ class FormationController:
         leader_acceleration: str = "message",
         estimate_bounds: Sequence[Sequence[float]] | None = None,
         adaptation: str = "euler",
+        rho_mode: str = "leader",
     ) -> None:
         if kind not in CONTROLLER_CODES:
             raise ValueError(f"kind: expected one of {', '.join(CONTROLLER_CODES)}, got {kind!r}")
@@ -114,6 +119,8 @@ class FormationController:
             raise ValueError(f"torque_limit: expected a positive number or None, got {torque_limit!r}")
         if leader_acceleration not in ("message", "estimate"):
             raise ValueError(f"leader_acceleration: expected message or estimate, got {leader_acceleration!r}")
+        if rho_mode not in RHO_MODE_CODES:
+            raise ValueError(f"rho_mode: expected one of {', '.join(RHO_MODE_CODES)}, got {rho_mode!r}")
         if adaptation not in ADAPTATION_CODES:
             raise ValueError(f"adaptation: expected one of {', '.join(ADAPTATION_CODES)}, got {adaptation!r}")
         self.kind = kind
@@ -128,6 +135,8 @@ class FormationController:
         self.torque_limit = math.inf if torque_limit is None else float(torque_limit)
         self.leader_acceleration = leader_acceleration
         self.adaptation = ADAPTATION_CODES[adaptation]
+        self.rho_mode = RHO_MODE_CODES[rho_mode]
+        self._forwarded = (0.0, 0.0)  # the reference's velocity this robot forwards to its followers
         bounds = np.array(estimate_bounds, dtype=float) if estimate_bounds is not None else None
         self.low = np.full(3, -np.inf) if bounds is None else bounds[:, 0].copy()
         self.high = np.full(3, np.inf) if bounds is None else bounds[:, 1].copy()
@@ -168,6 +177,7 @@ class FormationController:
             rate_hz,
             p=scenario.excitation.p,
             F_threshold=scenario.excitation.F_threshold,
+            rho_mode=scenario.excitation.rho_mode,
             rho0=robot.rho0,
             estimate0=robot.estimate0,
             B=robot.B,
@@ -175,7 +185,7 @@ class FormationController:
         )
 
     def _leader_row(self, leader: LeaderMessage) -> np.ndarray:
-        """``(x_l, y_l, θ_l, v_l, ω_l, v̇_l, ω̇_l)`` from the newest message and the one before."""
+        """``(x_l, y_l, θ_l, v_l, ω_l, v̇_l, ω̇_l, v_r, ω_r)`` from the newest message and the one before."""
         if not self._received or leader.t != self._received[-1].t:
             self._received = [*self._received[-1:], leader]
         if self.leader_acceleration == "message" and leader.v_dot is not None and leader.omega_dot is not None:
@@ -186,7 +196,11 @@ class FormationController:
             v_dot, omega_dot = (newer.v - older.v) / gap, (newer.omega - older.omega) / gap
         else:
             v_dot = omega_dot = 0.0
-        return np.array([leader.x, leader.y, leader.theta, leader.v, leader.omega, v_dot, omega_dot])
+        forwarded = (
+            (leader.v, leader.omega) if leader.v_r is None or leader.omega_r is None else (leader.v_r, leader.omega_r)
+        )
+        self._forwarded = (float(forwarded[0]), float(forwarded[1]))
+        return np.array([leader.x, leader.y, leader.theta, leader.v, leader.omega, v_dot, omega_dot, *forwarded])
 
     def step(self, t: float, own: RobotState, leader: LeaderMessage) -> tuple[float, float]:
         """One sample at time ``t``: the wheel torques ``(τ1, τ2)`` to hold until the next sample
@@ -211,6 +225,7 @@ class FormationController:
             float(p),
             float(p_dot),
             self.f_threshold,
+            self.rho_mode,
             self.period,
             self.torque_limit,
             self.adaptation,
@@ -245,5 +260,6 @@ class FormationController:
         t, own = self._last
         v, omega = (own.v, own.omega) if self.code != KINEMATIC else self.virtual_velocities
         return LeaderMessage(
-            t, own.x, own.y, own.theta, v, omega, float(self._out[OUT_ACCEL]), float(self._out[OUT_ACCEL + 1])
-        )
+            t, own.x, own.y, own.theta, v, omega, float(self._out[OUT_ACCEL]), float(self._out[OUT_ACCEL + 1]),
+            *self._forwarded,
+        )  # fmt: skip
