@@ -57,6 +57,18 @@ SCENARIO_NOTES: dict[str, dict[str, str]] = {
         "paper": "The same controller stabilises the formation around a reference at rest (a set-point).",
         "run": "Convergence is polynomial-like, not exponential: R1 is still at ≈ 0.11 at the end of the horizon.",
     },
+    "stall-leader": {
+        "paper": "Behind a vanishing reference every formation error converges, for any initial condition.",
+        "run": "The worst of 200 random initial conditions of the stall study (docs/stall.md), under the paper's"
+        " law of ρ: R3 and R4 are still 0.32 and 0.43 from their places at 300 s, their errors no longer"
+        " decreasing (ρ of the followers ≈ 1e-4 or less).",
+    },
+    "stall-forwarded": {
+        "paper": "Not in the paper: ρ driven by the reference's velocity, forwarded by every leader"
+        " ([excitation] rho_mode = \"forwarded\").",
+        "run": "The same initial poses as stall-leader: every |e_i| is below 3.3e-3 at 300 s and still decreasing;"
+        " every ρ stays at R1's 0.757.",
+    },
 }
 """What the paper claims and what a run of each bundled scenario shows, as shown on the index page."""
 MISSING = "—"
