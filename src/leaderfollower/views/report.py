@@ -61,11 +61,11 @@ SCENARIO_NOTES: dict[str, dict[str, str]] = {
         "paper": "Behind a vanishing reference every formation error converges, for any initial condition.",
         "run": "The worst of 200 random initial conditions of the stall study (docs/stall.md), under the paper's"
         " law of ρ: R3 and R4 are still 0.32 and 0.43 from their places at 300 s, their errors no longer"
-        " decreasing (ρ of the followers ≈ 1e-4 or less).",
+        " decreasing (their ρ ≈ 2e-4, R2's 5e-3).",
     },
     "stall-forwarded": {
         "paper": "Not in the paper: ρ driven by the reference's velocity, forwarded by every leader"
-        " ([excitation] rho_mode = \"forwarded\").",
+        ' ([excitation] rho_mode = "forwarded").',
         "run": "The same initial poses as stall-leader: every |e_i| is below 3.3e-3 at 300 s and still decreasing;"
         " every ρ stays at R1's 0.757.",
     },
