@@ -401,6 +401,7 @@ def command_robustness(args: argparse.Namespace) -> int:
     if study.interrupted:
         print("leaderfollower: interrupted; wrote the runs finished so far", file=sys.stderr)
         return EXIT_INTERRUPTED
+    return EXIT_OK
 
 
 def command_check_pe(args: argparse.Namespace) -> int:
