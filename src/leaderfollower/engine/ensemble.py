@@ -97,12 +97,15 @@ LANES = 8
 
 RUNNING = -1  # lane status while its run is under way (the others are dop853's codes)
 
+# Every lane array is flat: row r of a (rows, LANES) table holds elements r * LANES ... r * LANES +
+# LANES - 1, and lane loops index it with unsigned integers. Both matter to LLVM: a signed index
+# gets a wraparound select that hides the access pattern, and rows at a constant distance from
+# one another form one group in its alias analysis, so the loops need few runtime checks.
+
 # Rows per robot of the lanes' signal table: what followers read of their leader and what the
-# outcomes read of every robot. The reference has the last block (its v, ω and their rates).
-SIG_V, SIG_W, SIG_AV, SIG_AW, SIG_E, SIG_TAU = 0, 1, 2, 3, 4, 7
-SIG_ROWS = 9
-# Rows of the reference signals: v_r, v̇_r, ω_r, ω̇_r, p, ṗ.
-REF_V, REF_W, REF_P = 0, 2, 4
+# outcomes read of every robot. The reference has the last block: v_r, ω_r, their rates, p, ṗ.
+SIG_V, SIG_W, SIG_AV, SIG_AW, SIG_E, SIG_TAU, SIG_P = 0, 1, 2, 3, 4, 7, 9
+SIG_ROWS = 11
 
 _SERIES_BELOW = 2e-2  # as core.control.sinc: |s| under which φ and φ' use their Taylor series
 _STRIDES = np.array(STRIDE)
@@ -123,113 +126,142 @@ FLOAT_RESULTS = 2
 # --------------------------------------------------------------------------------------------
 
 
+def _rows(first: int, count: int) -> tuple[np.uint64, ...]:
+    """Element offsets of ``count`` consecutive rows from ``first``, as unsigned constants."""
+    return tuple(np.uint64((first + q) * LANES) for q in range(count))
+
+
+# A robot's lanes go through a scratch table: inputs gathered from the state and the leader's
+# signals, then one loop that reads and writes nothing else (constant rows of one array: no
+# runtime alias checks, which LLVM would otherwise need by the dozen and refuse), then a scatter.
+_P, _P_DOT, _V_L, _W_L, _V_L_DOT, _W_L_DOT, _X_L, _Y_L, _TH_L, _X, _Y, _TH, _RHO, _V, _W, _M1, _M2, _C = _rows(0, 18)
+(
+    _D_X, _D_Y, _D_TH, _D_V, _D_W, _D_RHO, _D_M1, _D_M2, _D_C,
+    _S_V, _S_W, _S_AV, _S_AW, _S_ETH, _S_EX, _S_EY, _S_TAU1, _S_TAU2,
+) = _rows(18, 18)  # fmt: skip
+SCRATCH_ROWS = 36
+# Offsets of the rows of a robot's state block and of a signal block.
+_B_X, _B_Y, _B_TH, _B_V, _B_W, _B_RHO, _B_M1, _B_M2, _B_C = _rows(0, 9)
+_B_RHO_KIN = np.uint64(RHO_KINEMATIC * LANES)
+_G_V, _G_W, _G_AV, _G_AW, _G_ETH, _G_EX, _G_EY, _G_TAU1, _G_TAU2, _G_P, _G_P_DOT = _rows(0, SIG_ROWS)
+assert (X, Y, THETA, V, OMEGA, RHO, THETA_HAT) == (0, 1, 2, 3, 4, 5, 6)
+assert (SIG_V, SIG_W, SIG_AV, SIG_AW, SIG_E, SIG_TAU, SIG_P) == (0, 1, 2, 3, 4, 7, 9)
+
+
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _signal_lanes(ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, out, row) -> None:
+def _row(r: int) -> np.uint64:
+    """Element offset of row ``r`` of a flat lane table."""
+    return uint64(r * LANES)
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _signal_lanes(ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, out, row_value, row_rate) -> None:
     """Program ``index`` of the signal bank at each lane's time ``t[k]``, with its exact derivative
-    (dual numbers, as :func:`leaderfollower.signals.expressions.eval_signal`), into ``out[row]``
-    and ``out[row + 1]``. ``stack`` is a (depth, 2, LANES) workspace."""
+    (dual numbers, as :func:`leaderfollower.signals.expressions.eval_signal`), into rows
+    ``row_value`` and ``row_rate`` of ``out``. ``stack`` is a flat (2 * depth, LANES) workspace."""
     sp = 0
     for q in range(start[index], start[index + 1]):
         op = ops[q, 0]
         arg = ops[q, 1]
-        if op == OP_CONST:
-            value = consts[arg]
-            for k in range(uint64(lo), uint64(hi)):
-                stack[sp, 0, k] = value
-                stack[sp, 1, k] = 0.0
+        if op == OP_CONST or op == OP_TIME or op == OP_SPLINE:
+            v0, d0 = _row(2 * sp), _row(2 * sp + 1)
             sp += 1
-        elif op == OP_TIME:
-            for k in range(uint64(lo), uint64(hi)):
-                stack[sp, 0, k] = t[k]
-                stack[sp, 1, k] = 1.0
-            sp += 1
-        elif op == OP_SPLINE:
-            last = breaks.shape[0] - 2
-            for k in range(uint64(lo), uint64(hi)):
-                j = np.searchsorted(breaks, t[k], side="right") - 1
-                j = 0 if j < 0 else (last if j > last else j)
-                dx = t[k] - breaks[j]
-                c0, c1, c2, c3 = coeffs[0, j, arg], coeffs[1, j, arg], coeffs[2, j, arg], coeffs[3, j, arg]
-                stack[sp, 0, k] = ((c0 * dx + c1) * dx + c2) * dx + c3
-                stack[sp, 1, k] = (3.0 * c0 * dx + 2.0 * c1) * dx + c2
-            sp += 1
+            if op == OP_CONST:
+                value = consts[arg]
+                for k in range(uint64(lo), uint64(hi)):
+                    stack[v0 + k] = value
+                    stack[d0 + k] = 0.0
+            elif op == OP_TIME:
+                for k in range(uint64(lo), uint64(hi)):
+                    stack[v0 + k] = t[k]
+                    stack[d0 + k] = 1.0
+            else:
+                last = breaks.shape[0] - 2
+                for k in range(uint64(lo), uint64(hi)):
+                    j = np.searchsorted(breaks, t[k], side="right") - 1
+                    j = 0 if j < 0 else (last if j > last else j)
+                    dx = t[k] - breaks[j]
+                    c0, c1, c2, c3 = coeffs[0, j, arg], coeffs[1, j, arg], coeffs[2, j, arg], coeffs[3, j, arg]
+                    stack[v0 + k] = ((c0 * dx + c1) * dx + c2) * dx + c3
+                    stack[d0 + k] = (3.0 * c0 * dx + 2.0 * c1) * dx + c2
         elif op <= OP_DIV:
             sp -= 1
-            b, a = sp, sp - 1
+            va, da, vb, db = _row(2 * sp - 2), _row(2 * sp - 1), _row(2 * sp), _row(2 * sp + 1)
             if op == OP_ADD:
                 for k in range(uint64(lo), uint64(hi)):
-                    stack[a, 0, k] = stack[a, 0, k] + stack[b, 0, k]
-                    stack[a, 1, k] = stack[a, 1, k] + stack[b, 1, k]
+                    stack[va + k] = stack[va + k] + stack[vb + k]
+                    stack[da + k] = stack[da + k] + stack[db + k]
             elif op == OP_SUB:
                 for k in range(uint64(lo), uint64(hi)):
-                    stack[a, 0, k] = stack[a, 0, k] - stack[b, 0, k]
-                    stack[a, 1, k] = stack[a, 1, k] - stack[b, 1, k]
+                    stack[va + k] = stack[va + k] - stack[vb + k]
+                    stack[da + k] = stack[da + k] - stack[db + k]
             elif op == OP_MUL:
                 for k in range(uint64(lo), uint64(hi)):
-                    va, da, vb, db = stack[a, 0, k], stack[a, 1, k], stack[b, 0, k], stack[b, 1, k]
-                    stack[a, 0, k] = va * vb
-                    stack[a, 1, k] = da * vb + va * db
+                    a, a_dot, b, b_dot = stack[va + k], stack[da + k], stack[vb + k], stack[db + k]
+                    stack[va + k] = a * b
+                    stack[da + k] = a_dot * b + a * b_dot
             else:
                 for k in range(uint64(lo), uint64(hi)):
-                    va, da, vb, db = stack[a, 0, k], stack[a, 1, k], stack[b, 0, k], stack[b, 1, k]
-                    stack[a, 0, k] = va / vb
-                    stack[a, 1, k] = (da * vb - va * db) / (vb * vb)
+                    a, a_dot, b, b_dot = stack[va + k], stack[da + k], stack[vb + k], stack[db + k]
+                    stack[va + k] = a / b
+                    stack[da + k] = (a_dot * b - a * b_dot) / (b * b)
         else:
-            a = sp - 1
+            va, da = _row(2 * sp - 2), _row(2 * sp - 1)
             if op == OP_SIN:
                 for k in range(uint64(lo), uint64(hi)):
-                    s, c = sincos(stack[a, 0, k])
-                    stack[a, 1, k] = c * stack[a, 1, k]
-                    stack[a, 0, k] = s
+                    s, c = sincos(stack[va + k])
+                    stack[da + k] = c * stack[da + k]
+                    stack[va + k] = s
             elif op == OP_COS:
                 for k in range(uint64(lo), uint64(hi)):
-                    s, c = sincos(stack[a, 0, k])
-                    stack[a, 1, k] = -s * stack[a, 1, k]
-                    stack[a, 0, k] = c
+                    s, c = sincos(stack[va + k])
+                    stack[da + k] = -s * stack[da + k]
+                    stack[va + k] = c
             elif op == OP_NEG:
                 for k in range(uint64(lo), uint64(hi)):
-                    stack[a, 0, k] = -stack[a, 0, k]
-                    stack[a, 1, k] = -stack[a, 1, k]
+                    stack[va + k] = -stack[va + k]
+                    stack[da + k] = -stack[da + k]
             elif op == OP_SQRT:
                 for k in range(uint64(lo), uint64(hi)):
-                    value = np.sqrt(stack[a, 0, k])
-                    stack[a, 1, k] = stack[a, 1, k] / (2.0 * value)
-                    stack[a, 0, k] = value
+                    value = np.sqrt(stack[va + k])
+                    stack[da + k] = stack[da + k] / (2.0 * value)
+                    stack[va + k] = value
             else:  # the rarer functions: libm, one lane at a time
                 for k in range(uint64(lo), uint64(hi)):
-                    va, da = stack[a, 0, k], stack[a, 1, k]
+                    a, a_dot = stack[va + k], stack[da + k]
                     if op == OP_POW:
                         c = consts[arg]
-                        value = va**c
-                        deriv = 0.0 if c == 0.0 else c * va ** (c - 1.0) * da
+                        value = a**c
+                        rate = 0.0 if c == 0.0 else c * a ** (c - 1.0) * a_dot
                     elif op == OP_TAN:
-                        value = np.tan(va)
-                        cosine = np.cos(va)
-                        deriv = da / (cosine * cosine)
+                        value = np.tan(a)
+                        cosine = np.cos(a)
+                        rate = a_dot / (cosine * cosine)
                     elif op == OP_EXP:
-                        value = np.exp(va)
-                        deriv = value * da
+                        value = np.exp(a)
+                        rate = value * a_dot
                     elif op == OP_LOG:
-                        value = np.log(va)
-                        deriv = da / va
+                        value = np.log(a)
+                        rate = a_dot / a
                     elif op == OP_TANH:
-                        value = np.tanh(va)
-                        deriv = (1.0 - value * value) * da
+                        value = np.tanh(a)
+                        rate = (1.0 - value * value) * a_dot
                     elif op == OP_ABS:
-                        value = abs(va)
-                        deriv = np.sign(va) * da
+                        value = abs(a)
+                        rate = np.sign(a) * a_dot
                     else:  # unreachable: pack_signals validates every opcode
                         value = np.nan
-                        deriv = np.nan
-                    stack[a, 0, k] = value
-                    stack[a, 1, k] = deriv
+                        rate = np.nan
+                    stack[va + k] = value
+                    stack[da + k] = rate
+    o_value, o_rate = _row(row_value), _row(row_rate)
     for k in range(uint64(lo), uint64(hi)):
-        out[row, k] = stack[0, 0, k]
-        out[row + 1, k] = stack[0, 1, k]
+        out[o_value + k] = stack[k]
+        out[o_rate + k] = stack[uint64(LANES) + k]
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _robot_lanes(controller, fleet, i, lo, hi, y, dy, sig, ref) -> None:
+def _robot_lanes(controller, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
     """Robot ``i``'s rates and signals in lanes ``lo .. hi-1`` (its leader's are already in ``sig``).
 
     The equations of :func:`leaderfollower.core.closedloop.fleet_rhs`, with the same operations
@@ -239,26 +271,61 @@ def _robot_lanes(controller, fleet, i, lo, hi, y, dy, sig, ref) -> None:
     stride = _STRIDES[controller]
     base = REFERENCE_SIZE + i * stride
     leader = fleet.parents[i]
-    pose = 0 if leader < 0 else REFERENCE_SIZE + leader * stride  # the reference's pose is rows 0..2
     n_robots = fleet.parents.size
-    lead = (n_robots if leader < 0 else leader) * SIG_ROWS
-    own = i * SIG_ROWS
-    rho_row = base + (RHO_KINEMATIC if controller == KINEMATIC else RHO)
+    o_own = _row(y_row + base)
+    o_pose = _row(y_row + (0 if leader < 0 else REFERENCE_SIZE + leader * stride))  # reference: rows 0..2
+    o_lead = _row((n_robots if leader < 0 else leader) * SIG_ROWS)
+    o_ref = _row(n_robots * SIG_ROWS)
+    o_rate = _row(dy_row + base)
+    o_sig = _row(i * SIG_ROWS)
+    o_rho = _B_RHO_KIN if controller == KINEMATIC else _B_RHO
     d_x, d_y = fleet.offsets[i, 0], fleet.offsets[i, 1]
-    kx, ky, kth, kd, gamma = fleet.gains[i, 0], fleet.gains[i, 1], fleet.gains[i, 2], fleet.gains[i, 3], fleet.gains[i, 4]
+    kx, ky, kth, kd, gamma = (
+        fleet.gains[i, 0],
+        fleet.gains[i, 1],
+        fleet.gains[i, 2],
+        fleet.gains[i, 3],
+        fleet.gains[i, 4],
+    )
     m1, m2, c = fleet.params[i, 0], fleet.params[i, 1], fleet.params[i, 2]
-    b00, b01, b10, b11 = fleet.b_inverse[i, 0, 0], fleet.b_inverse[i, 0, 1], fleet.b_inverse[i, 1, 0], fleet.b_inverse[i, 1, 1]
+    b00, b01, b10, b11 = (
+        fleet.b_inverse[i, 0, 0],
+        fleet.b_inverse[i, 0, 1],
+        fleet.b_inverse[i, 1, 0],
+        fleet.b_inverse[i, 1, 1],
+    )
     threshold = fleet.f_threshold
-    for k in range(uint64(lo), uint64(hi)):
-        p, p_dot = ref[REF_P, k], ref[REF_P + 1, k]
-        v_l, w_l, v_l_dot, w_l_dot = sig[lead + SIG_V, k], sig[lead + SIG_W, k], sig[lead + SIG_AV, k], sig[lead + SIG_AW, k]
-        theta = y[base + THETA, k]
-        rho = y[rho_row, k]
+    for k in range(uint64(lo), uint64(hi)):  # gather
+        scr[_P + k] = sig[o_ref + _G_P + k]
+        scr[_P_DOT + k] = sig[o_ref + _G_P_DOT + k]
+        scr[_V_L + k] = sig[o_lead + _G_V + k]
+        scr[_W_L + k] = sig[o_lead + _G_W + k]
+        scr[_V_L_DOT + k] = sig[o_lead + _G_AV + k]
+        scr[_W_L_DOT + k] = sig[o_lead + _G_AW + k]
+        scr[_X_L + k] = y[o_pose + _B_X + k]
+        scr[_Y_L + k] = y[o_pose + _B_Y + k]
+        scr[_TH_L + k] = y[o_pose + _B_TH + k]
+        scr[_X + k] = y[o_own + _B_X + k]
+        scr[_Y + k] = y[o_own + _B_Y + k]
+        scr[_TH + k] = y[o_own + _B_TH + k]
+        scr[_RHO + k] = y[o_own + o_rho + k]
+        if controller != KINEMATIC:
+            scr[_V + k] = y[o_own + _B_V + k]
+            scr[_W + k] = y[o_own + _B_W + k]
+        if controller == ADAPTIVE:
+            scr[_M1 + k] = y[o_own + _B_M1 + k]
+            scr[_M2 + k] = y[o_own + _B_M2 + k]
+            scr[_C + k] = y[o_own + _B_C + k]
+    for k in range(uint64(lo), uint64(hi)):  # the closed loop, on the scratch table alone
+        p, p_dot = scr[_P + k], scr[_P_DOT + k]
+        v_l, w_l, v_l_dot, w_l_dot = scr[_V_L + k], scr[_W_L + k], scr[_V_L_DOT + k], scr[_W_L_DOT + k]
+        theta = scr[_TH + k]
+        rho = scr[_RHO + k]
         sin_t, cos_t = sincos(theta)
         # (5): the leader's offset pose in the follower's frame
-        p_x = y[pose + X, k] - y[base + X, k] - d_x
-        p_y = y[pose + Y, k] - y[base + Y, k] - d_y
-        e_th = y[pose + THETA, k] - theta
+        p_x = scr[_X_L + k] - scr[_X + k] - d_x
+        p_y = scr[_Y_L + k] - scr[_Y + k] - d_y
+        e_th = scr[_TH_L + k] - theta
         e_x = cos_t * p_x + sin_t * p_y
         e_y = -sin_t * p_x + cos_t * p_y
         sin_e, cos_e = sincos(e_th)
@@ -267,7 +334,9 @@ def _robot_lanes(controller, fleet, i, lo, hi, y, dy, sig, ref) -> None:
         s2 = e_th * e_th
         safe = 1.0 if small else e_th
         phi = 1.0 - s2 / 6.0 * (1.0 - s2 / 20.0 * (1.0 - s2 / 42.0)) if small else sin_e / safe
-        phi_dot = -e_th / 3.0 * (1.0 - s2 / 10.0 * (1.0 - s2 / 28.0)) if small else (e_th * cos_e - sin_e) / (safe * safe)
+        phi_dot = (
+            -e_th / 3.0 * (1.0 - s2 / 10.0 * (1.0 - s2 / 28.0)) if small else (e_th * cos_e - sin_e) / (safe * safe)
+        )
         # (10)
         n = np.sqrt(e_x * e_x + e_y * e_y)
         v_s = v_l * cos_e + kx * e_x
@@ -275,7 +344,7 @@ def _robot_lanes(controller, fleet, i, lo, hi, y, dy, sig, ref) -> None:
         if controller == KINEMATIC:
             v, w = v_s, w_s
         else:
-            v, w = y[base + V, k], y[base + OMEGA, k]
+            v, w = scr[_V + k], scr[_W + k]
         # (6)
         ed_th = w_l - w
         ed_x = w * e_y - v + v_l * cos_e
@@ -295,23 +364,23 @@ def _robot_lanes(controller, fleet, i, lo, hi, y, dy, sig, ref) -> None:
         )
         v_t, w_t = v - v_s, w - w_s
         # (1)
-        dy[base + X, k] = v * cos_t
-        dy[base + Y, k] = v * sin_t
-        dy[base + THETA, k] = w
+        scr[_D_X + k] = v * cos_t
+        scr[_D_Y + k] = v * sin_t
+        scr[_D_TH + k] = w
+        scr[_D_RHO + k] = rho_dot
         if controller == KINEMATIC:
             u1 = u2 = 0.0
             a_v, a_w = vd_s, wd_s
-            dy[base + RHO_KINEMATIC, k] = rho_dot
         else:
             if controller == ADAPTIVE:  # (24)-(25)
-                h = base + THETA_HAT
                 f11, f12, f13 = vd_s, wd_s, w * w_s
                 f21, f22, f23 = wd_s, vd_s, -w * v_s
-                u1 = f11 * y[h, k] + f12 * y[h + 1, k] + f13 * y[h + 2, k] - kd * v_t
-                u2 = f21 * y[h, k] + f22 * y[h + 1, k] + f23 * y[h + 2, k] - kd * w_t
-                dy[h, k] = -gamma * (f11 * v_t + f21 * w_t)
-                dy[h + 1, k] = -gamma * (f12 * v_t + f22 * w_t)
-                dy[h + 2, k] = -gamma * (f13 * v_t + f23 * w_t)
+                m1_hat, m2_hat, c_hat = scr[_M1 + k], scr[_M2 + k], scr[_C + k]
+                u1 = f11 * m1_hat + f12 * m2_hat + f13 * c_hat - kd * v_t
+                u2 = f21 * m1_hat + f22 * m2_hat + f23 * c_hat - kd * w_t
+                scr[_D_M1 + k] = -gamma * (f11 * v_t + f21 * w_t)
+                scr[_D_M2 + k] = -gamma * (f12 * v_t + f22 * w_t)
+                scr[_D_C + k] = -gamma * (f13 * v_t + f23 * w_t)
             else:  # (22)
                 u1 = m1 * vd_s + m2 * wd_s + c * w * w_s - kd * v_t
                 u2 = m2 * vd_s + m1 * wd_s + -c * w * v_s - kd * w_t
@@ -319,50 +388,69 @@ def _robot_lanes(controller, fleet, i, lo, hi, y, dy, sig, ref) -> None:
             r1, r2 = u1 - c * w * w, u2 - -c * w * v
             det = m1 * m1 - m2 * m2
             a_v, a_w = (m1 * r1 - m2 * r2) / det, (m1 * r2 - m2 * r1) / det
-            dy[base + V, k] = a_v
-            dy[base + OMEGA, k] = a_w
-            dy[base + RHO, k] = rho_dot
-        sig[own + SIG_V, k] = v
-        sig[own + SIG_W, k] = w
-        sig[own + SIG_AV, k] = a_v
-        sig[own + SIG_AW, k] = a_w
-        sig[own + SIG_E, k] = e_th
-        sig[own + SIG_E + 1, k] = e_x
-        sig[own + SIG_E + 2, k] = e_y
-        sig[own + SIG_TAU, k] = b00 * u1 + b01 * u2  # (3): τ = B⁻¹ u
-        sig[own + SIG_TAU + 1, k] = b10 * u1 + b11 * u2
+            scr[_D_V + k] = a_v
+            scr[_D_W + k] = a_w
+        scr[_S_V + k] = v
+        scr[_S_W + k] = w
+        scr[_S_AV + k] = a_v
+        scr[_S_AW + k] = a_w
+        scr[_S_ETH + k] = e_th
+        scr[_S_EX + k] = e_x
+        scr[_S_EY + k] = e_y
+        scr[_S_TAU1 + k] = b00 * u1 + b01 * u2  # (3): τ = B⁻¹ u
+        scr[_S_TAU2 + k] = b10 * u1 + b11 * u2
+    for k in range(uint64(lo), uint64(hi)):  # scatter
+        dy[o_rate + _B_X + k] = scr[_D_X + k]
+        dy[o_rate + _B_Y + k] = scr[_D_Y + k]
+        dy[o_rate + _B_TH + k] = scr[_D_TH + k]
+        dy[o_rate + o_rho + k] = scr[_D_RHO + k]
+        if controller != KINEMATIC:
+            dy[o_rate + _B_V + k] = scr[_D_V + k]
+            dy[o_rate + _B_W + k] = scr[_D_W + k]
+        if controller == ADAPTIVE:
+            dy[o_rate + _B_M1 + k] = scr[_D_M1 + k]
+            dy[o_rate + _B_M2 + k] = scr[_D_M2 + k]
+            dy[o_rate + _B_C + k] = scr[_D_C + k]
+        sig[o_sig + _G_V + k] = scr[_S_V + k]
+        sig[o_sig + _G_W + k] = scr[_S_W + k]
+        sig[o_sig + _G_AV + k] = scr[_S_AV + k]
+        sig[o_sig + _G_AW + k] = scr[_S_AW + k]
+        sig[o_sig + _G_ETH + k] = scr[_S_ETH + k]
+        sig[o_sig + _G_EX + k] = scr[_S_EX + k]
+        sig[o_sig + _G_EY + k] = scr[_S_EY + k]
+        sig[o_sig + _G_TAU1 + k] = scr[_S_TAU1 + k]
+        sig[o_sig + _G_TAU2 + k] = scr[_S_TAU2 + k]
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def lanes_rhs(fleet: FleetArrays, t, y, dy, sig, ref, stack, lo: int, hi: int) -> None:
-    """``ẏ`` of lanes ``lo .. hi-1``: ``y``, ``dy`` (n, LANES), each lane at its own time ``t[k]``.
+def lanes_rhs(fleet: FleetArrays, t, y, y_row: int, dy, dy_row: int, sig, scr, stack, lo: int, hi: int) -> None:
+    """``ẏ`` of lanes ``lo .. hi-1``, each lane at its own time ``t[k]``.
 
-    Fills ``sig`` ((N + 1) * SIG_ROWS, LANES) with every robot's actual and leader-facing
-    signals, ``ref`` (6, LANES) with the reference signals; ``stack`` is the signal workspace.
+    The state is rows ``y_row ...`` of the flat lane table ``y``, and ``ẏ`` goes to rows
+    ``dy_row ...`` of ``dy``. Fills ``sig`` ((N + 1) * SIG_ROWS rows) with every robot's signals
+    and the reference's; ``scr`` (SCRATCH_ROWS rows) and ``stack`` are workspaces.
     """
     ops, consts, start, breaks, coeffs = fleet.ops, fleet.consts, fleet.start, fleet.breaks, fleet.coeffs
-    _signal_lanes(ops, consts, start, SIGNAL_V, t, lo, hi, breaks, coeffs, stack, ref, REF_V)
-    _signal_lanes(ops, consts, start, SIGNAL_OMEGA, t, lo, hi, breaks, coeffs, stack, ref, REF_W)
-    _signal_lanes(ops, consts, start, SIGNAL_P, t, lo, hi, breaks, coeffs, stack, ref, REF_P)
-    reference = fleet.parents.size * SIG_ROWS
-    for k in range(uint64(lo), uint64(hi)):
-        sin_r, cos_r = sincos(y[2, k])
-        v_r, w_r = ref[REF_V, k], ref[REF_W, k]
-        dy[0, k] = v_r * cos_r
-        dy[1, k] = v_r * sin_r
-        dy[2, k] = w_r
-        sig[reference + SIG_V, k] = v_r
-        sig[reference + SIG_W, k] = w_r
-        sig[reference + SIG_AV, k] = ref[REF_V + 1, k]
-        sig[reference + SIG_AW, k] = ref[REF_W + 1, k]
+    n_robots = fleet.parents.size
+    ref = n_robots * SIG_ROWS
+    _signal_lanes(ops, consts, start, SIGNAL_V, t, lo, hi, breaks, coeffs, stack, sig, ref + SIG_V, ref + SIG_AV)
+    _signal_lanes(ops, consts, start, SIGNAL_OMEGA, t, lo, hi, breaks, coeffs, stack, sig, ref + SIG_W, ref + SIG_AW)
+    _signal_lanes(ops, consts, start, SIGNAL_P, t, lo, hi, breaks, coeffs, stack, sig, ref + SIG_P, ref + SIG_P + 1)
+    o_ref, o_y, o_dy = _row(ref), _row(y_row), _row(dy_row)
+    for k in range(uint64(lo), uint64(hi)):  # the reference vehicle (1)
+        sin_r, cos_r = sincos(y[o_y + _B_TH + k])
+        v_r = sig[o_ref + _G_V + k]
+        dy[o_dy + _B_X + k] = v_r * cos_r
+        dy[o_dy + _B_Y + k] = v_r * sin_r
+        dy[o_dy + _B_TH + k] = sig[o_ref + _G_W + k]
     controller = fleet.controller
     for i in fleet.order:
         if controller == KINEMATIC:
-            _robot_lanes(KINEMATIC, fleet, i, lo, hi, y, dy, sig, ref)
+            _robot_lanes(KINEMATIC, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
         elif controller == DYNAMIC:
-            _robot_lanes(DYNAMIC, fleet, i, lo, hi, y, dy, sig, ref)
+            _robot_lanes(DYNAMIC, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
         else:
-            _robot_lanes(ADAPTIVE, fleet, i, lo, hi, y, dy, sig, ref)
+            _robot_lanes(ADAPTIVE, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
 
 
 # --------------------------------------------------------------------------------------------
@@ -373,32 +461,40 @@ def lanes_rhs(fleet: FleetArrays, t, y, dy, sig, ref, stack, lo: int, hi: int) -
 class Workspace(NamedTuple):
     """The arrays of one batch's lanes (allocated once per call of :func:`integrate_runs`)."""
 
-    y: np.ndarray  # (n, LANES) state of each lane
-    f: np.ndarray  # (n, LANES) ẏ at that state
-    y_new: np.ndarray
-    y_stage: np.ndarray
-    stages: np.ndarray  # (16, n, LANES)
-    dense: np.ndarray  # (7, n, LANES)
-    sig: np.ndarray
-    ref: np.ndarray
-    stack: np.ndarray
+    y: np.ndarray  # (n rows) state of each lane
+    f: np.ndarray  # (n rows) ẏ at that state
+    y_new: np.ndarray  # (n rows)
+    y_stage: np.ndarray  # (n rows)
+    stages: np.ndarray  # (16 n rows): stage s is rows s n ... s n + n - 1
+    dense: np.ndarray  # (7 n rows): the dense-output polynomial
+    sig: np.ndarray  # ((N + 1) SIG_ROWS rows)
+    scr: np.ndarray  # (SCRATCH_ROWS rows)
+    stack: np.ndarray  # (2 depth rows)
     t_eval: np.ndarray  # (LANES,) time of each lane's current evaluation
+    h: np.ndarray  # (LANES,) step of the current attempt
+    mask: np.ndarray  # (LANES,) 1.0 where the attempt was accepted
+    sum5: np.ndarray  # (LANES,) and the rest: per-lane sums of the error norm
+    sum3: np.ndarray
+    err5: np.ndarray
+    err3: np.ndarray
     acc: np.ndarray  # (N * OUTCOMES, LANES) outcome accumulators
-    lane_float: np.ndarray  # (8, LANES): t, h_abs, h, t_new, min_step, distance, x, error norm
-    lane_int: np.ndarray  # (8, LANES): run, status, bad, nfev, accepted, rejected, sample, flags
+    lane_float: np.ndarray  # (8, LANES): see LF_*
+    lane_int: np.ndarray  # (8, LANES): see LI_*
 
 
 # rows of lane_float and lane_int
-LF_T, LF_H_ABS, LF_H, LF_T_NEW, LF_MIN_STEP, LF_DISTANCE, LF_X, LF_ERROR = range(8)
+LF_T, LF_H_ABS, LF_T_NEW, LF_MIN_STEP, LF_DISTANCE, LF_X = range(6)
 LI_RUN, LI_STATUS, LI_BAD, LI_NFEV, LI_ACCEPTED, LI_REJECTED, LI_SAMPLE, LI_FLAGS = range(8)
 FLAG_FRESH, FLAG_REJECTED, FLAG_ACCEPT, FLAG_SAMPLE = 1, 2, 4, 8
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _first_bad_lane(a, k: int, bound: float) -> int:
-    """Index of the first component of lane ``k`` of ``a`` (n, LANES) not finite or past ``bound``."""
-    for j in range(a.shape[0]):
-        if not np.isfinite(a[j, k]) or abs(a[j, k]) > bound:
+def _first_bad_lane(a, first_row: int, n: int, k: int, bound: float) -> int:
+    """Index of the first of ``n`` components of lane ``k`` from row ``first_row`` of ``a`` that
+    is not finite or exceeds ``bound``, else -1."""
+    for j in range(n):
+        value = a[(first_row + j) * LANES + k]
+        if not np.isfinite(value) or abs(value) > bound:
             return j
     return -1
 
@@ -410,7 +506,7 @@ def _start_lane(fleet, w, k, run, y0s, t0, t_end, rtol, atol) -> None:
     y, f, y_stage, stages = w.y, w.f, w.y_stage, w.stages
     lf, li = w.lane_float, w.lane_int
     for j in range(n):
-        y[j, k] = y0s[run, j]
+        y[j * LANES + k] = y0s[run, j]
     for r in range(li.shape[0]):
         li[r, k] = 0
     li[LI_RUN, k] = run
@@ -424,32 +520,31 @@ def _start_lane(fleet, w, k, run, y0s, t0, t_end, rtol, atol) -> None:
     for i in range(w.acc.shape[0] // OUTCOMES):
         w.acc[i * OUTCOMES + OUT_PEAK_TAU, k] = 0.0
     w.t_eval[k] = t0
-    lanes_rhs(fleet, w.t_eval, y, f, w.sig, w.ref, w.stack, k, k + 1)
+    lanes_rhs(fleet, w.t_eval, y, 0, f, 0, w.sig, w.scr, w.stack, k, k + 1)
     li[LI_NFEV, k] = 1
-    bad = _first_bad_lane(f, k, np.inf)
+    bad = _first_bad_lane(f, 0, n, k, np.inf)
     if bad >= 0:
         li[LI_STATUS, k] = DIVERGED
         li[LI_BAD, k] = bad
-        lf[LF_T, k] = t0
         return
     interval = abs(t_end - t0)
     d0 = d1 = 0.0
     for j in range(n):
-        scale = atol + abs(y[j, k]) * rtol
-        d0 += (y[j, k] / scale) ** 2
-        d1 += (f[j, k] / scale) ** 2
+        scale = atol + abs(y[j * LANES + k]) * rtol
+        d0 += (y[j * LANES + k] / scale) ** 2
+        d1 += (f[j * LANES + k] / scale) ** 2
     d0, d1 = np.sqrt(d0) / n**0.5, np.sqrt(d1) / n**0.5
     h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
     h0 = min(h0, interval)
     for j in range(n):
-        y_stage[j, k] = y[j, k] + h0 * f[j, k]
+        y_stage[j * LANES + k] = y[j * LANES + k] + h0 * f[j * LANES + k]
     w.t_eval[k] = t0 + h0
-    lanes_rhs(fleet, w.t_eval, y_stage, stages[1], w.sig, w.ref, w.stack, k, k + 1)
+    lanes_rhs(fleet, w.t_eval, y_stage, 0, stages, n, w.sig, w.scr, w.stack, k, k + 1)
     li[LI_NFEV, k] = 2
     d2 = 0.0
     for j in range(n):
-        scale = atol + abs(y[j, k]) * rtol
-        d2 += ((stages[1, j, k] - f[j, k]) / scale) ** 2
+        scale = atol + abs(y[j * LANES + k]) * rtol
+        d2 += ((stages[(n + j) * LANES + k] - f[j * LANES + k]) / scale) ** 2
     d2 = np.sqrt(d2) / n**0.5 / h0
     if d1 <= 1e-15 and d2 <= 1e-15:
         h1 = max(1e-6, h0 * 1e-3)
@@ -461,9 +556,9 @@ def _start_lane(fleet, w, k, run, y0s, t0, t_end, rtol, atol) -> None:
 @njit(cache=True, nogil=True, error_model="numpy")
 def _move_lane(w, src: int, dst: int) -> None:
     """Copy everything that persists between attempts from lane ``src`` to lane ``dst``."""
-    for j in range(w.y.shape[0]):
-        w.y[j, dst] = w.y[j, src]
-        w.f[j, dst] = w.f[j, src]
+    for j in range(w.y.size // LANES):
+        w.y[j * LANES + dst] = w.y[j * LANES + src]
+        w.f[j * LANES + dst] = w.f[j * LANES + src]
     for r in range(w.acc.shape[0]):
         w.acc[r, dst] = w.acc[r, src]
     for r in range(w.lane_float.shape[0]):
@@ -494,28 +589,115 @@ def _retire_lane(w, k, out_int, out_float, out_robot) -> None:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _combine(stages, count, weights, y, h, out, active) -> None:
+def _combine(stages, n, count, weights, y, h, out, active) -> None:
     """``out = y + h * (stages[:count].T @ weights[:count])`` per lane, summed in stage order."""
-    n = y.shape[0]
     for j in range(n):
+        o = _row(j)
         for k in range(uint64(active)):
-            out[j, k] = 0.0
+            out[o + k] = 0.0
         for s in range(count):
             a = weights[s]
             if a != 0.0:
+                o_s = _row(s * n + j)
                 for k in range(uint64(active)):
-                    out[j, k] += a * stages[s, j, k]
+                    out[o + k] += a * stages[o_s + k]
         for k in range(uint64(active)):
-            out[j, k] = y[j, k] + out[j, k] * h[k]
+            out[o + k] = y[o + k] + out[o + k] * h[k]
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _record_sample(fleet, w, k, sample, tolerance, states_out, run) -> None:
+def _stages(fleet, w, first, last, n, active) -> None:
+    """Stages ``first .. last-1`` of every active lane: their states, then the vector field."""
+    for s in range(first, last):
+        _combine(w.stages, n, s, A[s], w.y, w.h, w.y_stage, active)
+        for k in range(active):
+            w.t_eval[k] = w.lane_float[LF_T, k] + C[s] * w.h[k]
+        lanes_rhs(fleet, w.t_eval, w.y_stage, 0, w.stages, s * n, w.sig, w.scr, w.stack, 0, active)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _error_sums(w, n, active, rtol, atol) -> None:
+    """Per lane, the squared norms of SciPy's 5th- and 3rd-order error estimates, scaled."""
+    stages, y, y_new = w.stages, w.y, w.y_new
+    sum5, sum3, err5, err3 = w.sum5, w.sum3, w.err5, w.err3
+    for k in range(uint64(active)):
+        sum5[k] = 0.0
+        sum3[k] = 0.0
+    for j in range(n):
+        for k in range(uint64(active)):
+            err5[k] = 0.0
+            err3[k] = 0.0
+        for s in range(N_STAGES + 1):
+            o_s = _row(s * n + j)
+            a5, a3 = E5[s], E3[s]
+            for k in range(uint64(active)):
+                err5[k] += a5 * stages[o_s + k]
+                err3[k] += a3 * stages[o_s + k]
+        o = _row(j)
+        for k in range(uint64(active)):
+            scale = atol + max(abs(y[o + k]), abs(y_new[o + k])) * rtol
+            e5 = err5[k] / scale
+            e3 = err3[k] / scale
+            sum5[k] += e5 * e5
+            sum3[k] += e3 * e3
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _dense_output(w, n, active) -> None:
+    """The coefficients of DOP853's dense output (scipy's Dop853DenseOutput) for every lane."""
+    stages, dense, y, y_new, h = w.stages, w.dense, w.y, w.y_new, w.h
+    for j in range(n):
+        for r in range(INTERPOLATOR_POWER - 3):
+            o_r = _row((3 + r) * n + j)
+            for k in range(uint64(active)):
+                dense[o_r + k] = 0.0
+            for s in range(N_STAGES_EXTENDED):
+                weight = D[r, s]
+                if weight != 0.0:
+                    o_s = _row(s * n + j)
+                    for k in range(uint64(active)):
+                        dense[o_r + k] += weight * stages[o_s + k]
+            for k in range(uint64(active)):
+                dense[o_r + k] *= h[k]
+        o, o0, o1, o2 = _row(j), _row(j), _row(n + j), _row(2 * n + j)
+        o_k0, o_k12 = _row(j), _row(N_STAGES * n + j)
+        for k in range(uint64(active)):
+            delta = y_new[o + k] - y[o + k]
+            dense[o0 + k] = delta
+            dense[o1 + k] = h[k] * stages[o_k0 + k] - delta
+            dense[o2 + k] = 2.0 * delta - h[k] * (stages[o_k12 + k] + stages[o_k0 + k])
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _interpolate(w, n, active) -> None:
+    """``y_stage`` = each lane's dense output at its fraction ``x`` of the step."""
+    dense, y, out, x_lane = w.dense, w.y, w.y_stage, w.err5
+    for k in range(active):
+        x_lane[k] = w.lane_float[LF_X, k]
+    for j in range(n):
+        o = _row(j)
+        o0, o1, o2, o3 = _row(j), _row(n + j), _row(2 * n + j), _row(3 * n + j)
+        o4, o5, o6 = _row(4 * n + j), _row(5 * n + j), _row(6 * n + j)
+        for k in range(uint64(active)):
+            x = x_lane[k]
+            x1 = 1.0 - x
+            acc = dense[o6 + k] * x
+            acc = (acc + dense[o5 + k]) * x1
+            acc = (acc + dense[o4 + k]) * x
+            acc = (acc + dense[o3 + k]) * x1
+            acc = (acc + dense[o2 + k]) * x
+            acc = (acc + dense[o1 + k]) * x1
+            acc = (acc + dense[o0 + k]) * x
+            out[o + k] = acc + y[o + k]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _record_sample(fleet, w, k, sample, tolerance, states_out) -> None:
     """Accumulate lane ``k``'s outcomes at output sample ``sample`` (its state is in y_stage).
 
-    The same arithmetic as results._outcome, in time order: ``|e|`` at the last sample, the
-    time from which ``|e|`` stays below ``tolerance`` (a run of settled samples restarts the
-    clock), the largest ``|τ|``, ``|Θ̃|`` at the last sample, and the largest ``|e|`` at t = 0.
+    The arithmetic of results._outcome, in time order: ``|e|`` at the last sample, the time from
+    which ``|e|`` stays below ``tolerance`` (a sample above it restarts the clock), the largest
+    ``|τ|``, ``|Θ̃|`` at the last sample, and the largest ``|e|`` at the first sample.
     """
     sig, acc, y = w.sig, w.acc, w.y_stage
     t_sample = w.t_eval[k]
@@ -524,7 +706,10 @@ def _record_sample(fleet, w, k, sample, tolerance, states_out, run) -> None:
     for i in range(fleet.parents.size):
         own = i * SIG_ROWS
         a = i * OUTCOMES
-        norm = np.sqrt(sig[own + SIG_E, k] ** 2 + sig[own + SIG_E + 1, k] ** 2 + sig[own + SIG_E + 2, k] ** 2)
+        e_th = sig[(own + SIG_E) * LANES + k]
+        e_x = sig[(own + SIG_E + 1) * LANES + k]
+        e_y = sig[(own + SIG_E + 2) * LANES + k]
+        norm = np.sqrt(e_th**2 + e_x**2 + e_y**2)
         acc[a + OUT_FINAL_E, k] = norm
         if sample == 0:
             w.lane_float[LF_DISTANCE, k] = max(w.lane_float[LF_DISTANCE, k], norm)
@@ -533,19 +718,19 @@ def _record_sample(fleet, w, k, sample, tolerance, states_out, run) -> None:
                 acc[a + OUT_SETTLE, k] = t_sample
         else:
             acc[a + OUT_SETTLE, k] = np.nan
-        acc[a + OUT_PEAK_TAU, k] = max(
-            acc[a + OUT_PEAK_TAU, k], np.sqrt(sig[own + SIG_TAU, k] ** 2 + sig[own + SIG_TAU + 1, k] ** 2)
-        )
+        tau1, tau2 = sig[(own + SIG_TAU) * LANES + k], sig[(own + SIG_TAU + 1) * LANES + k]
+        acc[a + OUT_PEAK_TAU, k] = max(acc[a + OUT_PEAK_TAU, k], np.sqrt(tau1**2 + tau2**2))
         if controller == ADAPTIVE:
             h = REFERENCE_SIZE + i * stride + THETA_HAT
             acc[a + OUT_THETA_TILDE, k] = np.sqrt(
-                (y[h, k] - fleet.params[i, 0]) ** 2
-                + (y[h + 1, k] - fleet.params[i, 1]) ** 2
-                + (y[h + 2, k] - fleet.params[i, 2]) ** 2
+                (y[h * LANES + k] - fleet.params[i, 0]) ** 2
+                + (y[(h + 1) * LANES + k] - fleet.params[i, 1]) ** 2
+                + (y[(h + 2) * LANES + k] - fleet.params[i, 2]) ** 2
             )
     if states_out.shape[0] > 0:
-        for j in range(y.shape[0]):
-            states_out[run, sample, j] = y[j, k]
+        run = w.lane_int[LI_RUN, k]
+        for j in range(y.size // LANES):
+            states_out[run, sample, j] = y[j * LANES + k]
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -577,25 +762,28 @@ def integrate_runs(
     n_out = t_out.size
     t0, t_end = t_out[0], t_out[-1]
     w = Workspace(
-        y=np.zeros((n, LANES)),
-        f=np.zeros((n, LANES)),
-        y_new=np.zeros((n, LANES)),
-        y_stage=np.zeros((n, LANES)),
-        stages=np.zeros((N_STAGES_EXTENDED, n, LANES)),
-        dense=np.zeros((INTERPOLATOR_POWER, n, LANES)),
-        sig=np.zeros(((n_robots + 1) * SIG_ROWS, LANES)),
-        ref=np.zeros((6, LANES)),
-        stack=np.zeros((max(fleet.stack.shape[0], 1), 2, LANES)),
+        y=np.zeros(n * LANES),
+        f=np.zeros(n * LANES),
+        y_new=np.zeros(n * LANES),
+        y_stage=np.zeros(n * LANES),
+        stages=np.zeros(N_STAGES_EXTENDED * n * LANES),
+        dense=np.zeros(INTERPOLATOR_POWER * n * LANES),
+        sig=np.zeros((n_robots + 1) * SIG_ROWS * LANES),
+        scr=np.zeros(SCRATCH_ROWS * LANES),
+        stack=np.zeros(2 * max(fleet.stack.shape[0], 1) * LANES),
         t_eval=np.zeros(LANES),
+        h=np.zeros(LANES),
+        mask=np.zeros(LANES),
+        sum5=np.zeros(LANES),
+        sum3=np.zeros(LANES),
+        err5=np.zeros(LANES),
+        err3=np.zeros(LANES),
         acc=np.zeros((n_robots * OUTCOMES, LANES)),
-        lane_float=np.zeros((8, LANES)),
+        lane_float=np.zeros((6, LANES)),
         lane_int=np.zeros((8, LANES), dtype=np.int64),
     )
     lf, li = w.lane_float, w.lane_int
-    y, f, y_new, y_stage, stages, dense = w.y, w.f, w.y_new, w.y_stage, w.stages, w.dense
-    h_lane = np.zeros(LANES)
-    sums5 = np.zeros(LANES)
-    sums3 = np.zeros(LANES)
+    y, f, y_new, stages = w.y, w.f, w.y_new, w.stages
     next_run = 0
     active = 0
 
@@ -628,7 +816,7 @@ def integrate_runs(
                         if t_new > t_end:
                             t_new = t_end
                         lf[LF_T_NEW, k] = t_new
-                        lf[LF_H, k] = t_new - t
+                        w.h[k] = t_new - t
                         lf[LF_H_ABS, k] = abs(t_new - t)
                         li[LI_FLAGS, k] = flags & FLAG_REJECTED
             if li[LI_STATUS, k] != RUNNING:
@@ -645,54 +833,36 @@ def integrate_runs(
         if active == 0:
             break
 
-        # The 12 stages of every active lane, in lockstep.
-        for k in range(uint64(active)):
-            h_lane[k] = lf[LF_H, k]
+        # The 12 stages of every active lane, in lockstep, and the 13th at the new state.
         for j in range(n):
+            o = _row(j)
             for k in range(uint64(active)):
-                stages[0, j, k] = f[j, k]
-        for s in range(1, N_STAGES):
-            _combine(stages, s, A[s], y, h_lane, y_stage, active)
-            for k in range(uint64(active)):
-                w.t_eval[k] = lf[LF_T, k] + C[s] * h_lane[k]
-            lanes_rhs(fleet, w.t_eval, y_stage, stages[s], w.sig, w.ref, w.stack, 0, active)
-        _combine(stages, N_STAGES, B, y, h_lane, y_new, active)
-        for k in range(uint64(active)):
-            w.t_eval[k] = lf[LF_T, k] + h_lane[k]
-        lanes_rhs(fleet, w.t_eval, y_new, stages[N_STAGES], w.sig, w.ref, w.stack, 0, active)
+                stages[o + k] = f[o + k]
+        _stages(fleet, w, 1, N_STAGES, n, active)
+        _combine(stages, n, N_STAGES, B, y, w.h, y_new, active)
+        for k in range(active):
+            w.t_eval[k] = lf[LF_T, k] + w.h[k]
+        lanes_rhs(fleet, w.t_eval, y_new, 0, stages, N_STAGES * n, w.sig, w.scr, w.stack, 0, active)
 
         # SciPy's error norm, then each lane's own accept/reject and next step size.
-        for k in range(uint64(active)):
-            sums5[k] = 0.0
-            sums3[k] = 0.0
-        for j in range(n):
-            for k in range(uint64(active)):
-                scale = atol + max(abs(y[j, k]), abs(y_new[j, k])) * rtol
-                e5 = 0.0
-                e3 = 0.0
-                for s in range(N_STAGES + 1):
-                    e5 += E5[s] * stages[s, j, k]
-                    e3 += E3[s] * stages[s, j, k]
-                e5 /= scale
-                e3 /= scale
-                sums5[k] += e5 * e5
-                sums3[k] += e3 * e3
+        _error_sums(w, n, active, rtol, atol)
         any_sample = False
         for k in range(active):
             li[LI_NFEV, k] += N_STAGES
-            e5 = np.sqrt(sums5[k]) ** 2
-            e3 = np.sqrt(sums3[k]) ** 2
-            h = h_lane[k]
+            e5 = np.sqrt(w.sum5[k]) ** 2
+            e3 = np.sqrt(w.sum3[k]) ** 2
+            h = w.h[k]
             if e5 == 0.0 and e3 == 0.0:
                 error_norm = 0.0
             else:
                 error_norm = abs(h) * e5 / np.sqrt((e5 + 0.01 * e3) * n)
             flags = li[LI_FLAGS, k]
+            w.mask[k] = 0.0
             if not np.isfinite(error_norm):
-                bad = _first_bad_lane(y_new, k, np.inf)
+                bad = _first_bad_lane(y_new, 0, n, k, np.inf)
                 for s in range(N_STAGES + 1):
                     if bad < 0:
-                        bad = _first_bad_lane(stages[s], k, np.inf)
+                        bad = _first_bad_lane(stages, s * n, n, k, np.inf)
                 li[LI_STATUS, k] = DIVERGED
                 li[LI_BAD, k] = bad
                 continue
@@ -705,6 +875,7 @@ def integrate_runs(
                     factor = min(1.0, factor)
                 lf[LF_H_ABS, k] *= factor
                 flags |= FLAG_ACCEPT
+                w.mask[k] = 1.0
                 sample = li[LI_SAMPLE, k]
                 if sample < n_out and t_out[sample] <= lf[LF_T_NEW, k]:
                     any_sample = True
@@ -716,83 +887,49 @@ def integrate_runs(
             li[LI_FLAGS, k] = flags
 
         if any_sample:
-            # Dense output (scipy's Dop853DenseOutput): three more stages, for all lanes at once.
-            for s in range(N_STAGES + 1, N_STAGES_EXTENDED):
-                _combine(stages, s, A[s], y, h_lane, y_stage, active)
-                for k in range(uint64(active)):
-                    w.t_eval[k] = lf[LF_T, k] + C[s] * h_lane[k]
-                lanes_rhs(fleet, w.t_eval, y_stage, stages[s], w.sig, w.ref, w.stack, 0, active)
-            for j in range(n):
-                for r in range(INTERPOLATOR_POWER - 3):
-                    for k in range(uint64(active)):
-                        dense[3 + r, j, k] = 0.0
-                    for s in range(N_STAGES_EXTENDED):
-                        weight = D[r, s]
-                        if weight != 0.0:
-                            for k in range(uint64(active)):
-                                dense[3 + r, j, k] += weight * stages[s, j, k]
-                for k in range(uint64(active)):
-                    h = h_lane[k]
-                    delta = y_new[j, k] - y[j, k]
-                    dense[0, j, k] = delta
-                    dense[1, j, k] = h * stages[0, j, k] - delta
-                    dense[2, j, k] = 2.0 * delta - h * (stages[N_STAGES, j, k] + stages[0, j, k])
-                    for r in range(3, INTERPOLATOR_POWER):
-                        dense[r, j, k] *= h
-            while True:  # one round per output time any lane passed in this step
+            # Dense output: three more stages, for all lanes at once, then one round of
+            # interpolation and vector field per output time that any lane passed in this step.
+            _stages(fleet, w, N_STAGES + 1, N_STAGES_EXTENDED, n, active)
+            _dense_output(w, n, active)
+            while True:
                 pending = False
                 for k in range(active):
                     sample = li[LI_SAMPLE, k]
-                    due = (
-                        li[LI_STATUS, k] == RUNNING
-                        and li[LI_FLAGS, k] & FLAG_ACCEPT
-                        and sample < n_out
-                        and t_out[sample] <= lf[LF_T_NEW, k]
-                    )
-                    if due:
+                    if w.mask[k] != 0.0 and sample < n_out and t_out[sample] <= lf[LF_T_NEW, k]:
                         pending = True
                         li[LI_FLAGS, k] |= FLAG_SAMPLE
                         w.t_eval[k] = t_out[sample]
-                        lf[LF_X, k] = (t_out[sample] - lf[LF_T, k]) / h_lane[k]
+                        lf[LF_X, k] = (t_out[sample] - lf[LF_T, k]) / w.h[k]
                     else:
                         li[LI_FLAGS, k] &= ~FLAG_SAMPLE
                         w.t_eval[k] = lf[LF_T, k]
                         lf[LF_X, k] = 0.0
                 if not pending:
                     break
-                for j in range(n):
-                    for k in range(uint64(active)):
-                        x = lf[LF_X, k]
-                        x1 = 1.0 - x
-                        acc = dense[6, j, k] * x
-                        acc = (acc + dense[5, j, k]) * x1
-                        acc = (acc + dense[4, j, k]) * x
-                        acc = (acc + dense[3, j, k]) * x1
-                        acc = (acc + dense[2, j, k]) * x
-                        acc = (acc + dense[1, j, k]) * x1
-                        acc = (acc + dense[0, j, k]) * x
-                        y_stage[j, k] = acc + y[j, k]
-                lanes_rhs(fleet, w.t_eval, y_stage, stages[N_STAGES + 1], w.sig, w.ref, w.stack, 0, active)
+                _interpolate(w, n, active)
+                lanes_rhs(fleet, w.t_eval, w.y_stage, 0, stages, (N_STAGES + 1) * n, w.sig, w.scr, w.stack, 0, active)
                 for k in range(active):
                     if li[LI_FLAGS, k] & FLAG_SAMPLE:
                         sample = li[LI_SAMPLE, k]
-                        _record_sample(fleet, w, k, sample, tolerance, states_out, li[LI_RUN, k])
+                        _record_sample(fleet, w, k, sample, tolerance, states_out)
                         li[LI_SAMPLE, k] = sample + 1
 
         # Accepted lanes move on; a state past the bound stops its run (dop853.integrate's checks).
+        mask = w.mask
+        o_new = _row(N_STAGES * n)
         for j in range(n):
+            o = _row(j)
             for k in range(uint64(active)):
-                if li[LI_FLAGS, k] & FLAG_ACCEPT:
-                    y[j, k] = y_new[j, k]
-                    f[j, k] = stages[N_STAGES, j, k]
+                accept = mask[k] != 0.0
+                y[o + k] = y_new[o + k] if accept else y[o + k]
+                f[o + k] = stages[o_new + o + k] if accept else f[o + k]
         for k in range(active):
-            flags = li[LI_FLAGS, k]
-            if li[LI_STATUS, k] != RUNNING or not flags & FLAG_ACCEPT:
+            if mask[k] == 0.0:
                 continue
             li[LI_ACCEPTED, k] += 1
             lf[LF_T, k] = lf[LF_T_NEW, k]
             li[LI_FLAGS, k] = FLAG_FRESH
-            bad = _first_bad_lane(y, k, bound)
+            bad = _first_bad_lane(y, 0, n, k, bound)
             if bad >= 0:
                 li[LI_STATUS, k] = DIVERGED
                 li[LI_BAD, k] = bad
