@@ -53,7 +53,8 @@ def sincos(x: float) -> tuple[float, float]:
     r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3
     z = r * r
     sin_r = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * (_S6 + z * (_S7 + z * _S8)))))))
-    cos_r = 1.0 - 0.5 * z + z * z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * (_C6 + z * (_C7 + z * (_C8 + z * _C9)))))))
+    cos_tail = _C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * (_C6 + z * (_C7 + z * (_C8 + z * _C9))))))
+    cos_r = 1.0 - 0.5 * z + z * z * cos_tail
     quadrant = k - 4.0 * np.floor(0.25 * k)  # 0, 1, 2 or 3, as a float
     odd = (quadrant == 1.0) | (quadrant == 3.0)
     s = cos_r if odd else sin_r

@@ -30,6 +30,7 @@ checks that the lane loop of the compiled kernel holds vector instructions).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -52,7 +53,10 @@ from leaderfollower.core.layout import (
     Y,
 )
 from leaderfollower.engine._sincos import sincos
+from leaderfollower.engine.dop853 import DIVERGED as DIVERGED
 from leaderfollower.engine.dop853 import (
+    E3,
+    E5,
     ERROR_EXPONENT,
     FAILED,
     FINISHED,
@@ -67,10 +71,9 @@ from leaderfollower.engine.dop853 import (
     B,
     C,
     D,
-    E3,
-    E5,
 )
-from leaderfollower.engine.dop853 import DIVERGED as DIVERGED
+from leaderfollower.engine.results import SETTLE_TOLERANCE
+from leaderfollower.scenario.types import Solver
 from leaderfollower.signals.expressions import (
     OP_ABS,
     OP_ADD,
@@ -935,3 +938,81 @@ def integrate_runs(
                 li[LI_BAD, k] = bad
             elif lf[LF_T, k] >= t_end:
                 li[LI_STATUS, k] = FINISHED
+
+
+# --------------------------------------------------------------------------------------------
+# From Python
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class EnsembleRuns:
+    """What :func:`simulate_runs` reports of each run (R runs, N robots)."""
+
+    status: np.ndarray  # (R,) dop853's codes: FINISHED, DIVERGED, FAILED, TOO_MANY_STEPS
+    t_stop: np.ndarray  # (R,)
+    bad_component: np.ndarray  # (R,) state index that diverged, else -1
+    nfev: np.ndarray  # (R,)
+    accepted: np.ndarray  # (R,)
+    rejected: np.ndarray  # (R,)
+    samples: np.ndarray  # (R,) output samples reached
+    initial_distance: np.ndarray  # (R,) max_i |e_i(0)|
+    final_e: np.ndarray  # (R, N)
+    settle_time: np.ndarray  # (R, N), NaN: never settled, or the run did not finish
+    peak_tau: np.ndarray  # (R, N)
+    final_theta_tilde: np.ndarray  # (R, N), NaN unless adaptive
+    states: np.ndarray | None  # (R, T, n) sampled states when asked for (tests), else None
+
+
+def simulate_runs(
+    fleet: FleetArrays,
+    y0s: np.ndarray,
+    times: np.ndarray,
+    solver: Solver,
+    settle_tolerance: float = SETTLE_TOLERANCE,
+    keep_states: bool = False,
+) -> EnsembleRuns:
+    """Integrate the runs ``y0s`` (R, n) of one fleet over ``times`` and return their outcomes.
+
+    Every run takes the steps :func:`leaderfollower.engine.dop853.integrate` takes for it alone
+    (to rounding), and its outcomes are those of :func:`leaderfollower.engine.results.outcome` on
+    its samples at ``times``, with ``settle_tolerance``. Releases the GIL: call it from several
+    threads with different runs to use several cores.
+    """
+    y0s = np.ascontiguousarray(y0s, dtype=float)
+    times = np.ascontiguousarray(times, dtype=float)
+    runs, n = y0s.shape
+    robots = fleet.parents.size
+    out_int = np.zeros((runs, INT_RESULTS), dtype=np.int64)
+    out_float = np.zeros((runs, FLOAT_RESULTS))
+    out_robot = np.zeros((runs, robots, OUTCOMES))
+    states = np.full((runs, times.size, n), np.nan) if keep_states else np.zeros((0, 0, 0))
+    integrate_runs(
+        fleet,
+        y0s,
+        times,
+        float(solver.rtol),
+        float(solver.atol),
+        float(solver.divergence_bound),
+        int(solver.max_steps),
+        float(settle_tolerance),
+        out_int,
+        out_float,
+        out_robot,
+        states,
+    )
+    return EnsembleRuns(
+        status=out_int[:, RES_STATUS].copy(),
+        t_stop=out_float[:, RES_T_STOP].copy(),
+        bad_component=out_int[:, RES_BAD].copy(),
+        nfev=out_int[:, RES_NFEV].copy(),
+        accepted=out_int[:, RES_ACCEPTED].copy(),
+        rejected=out_int[:, RES_REJECTED].copy(),
+        samples=out_int[:, RES_SAMPLES].copy(),
+        initial_distance=out_float[:, RES_DISTANCE].copy(),
+        final_e=out_robot[:, :, OUT_FINAL_E].copy(),
+        settle_time=out_robot[:, :, OUT_SETTLE].copy(),
+        peak_tau=out_robot[:, :, OUT_PEAK_TAU].copy(),
+        final_theta_tilde=out_robot[:, :, OUT_THETA_TILDE].copy(),
+        states=states if keep_states else None,
+    )
