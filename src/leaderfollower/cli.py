@@ -112,7 +112,7 @@ def command_montecarlo(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     spec = _study_spec(scenario, args)
     out = _output_dir(args.out)
-    study = montecarlo(scenario, spec.runs, spec.seed, args.workers, progress=not args.no_progress)
+    study = montecarlo(scenario, spec.runs, spec.seed, args.workers, progress=not args.no_progress, engine=args.engine)
     write_study(study, out)
     montecarlo_figures(study, slowest_results(study), out)
     summary = study.summary()
@@ -168,6 +168,12 @@ def build_parser() -> argparse.ArgumentParser:
     montecarlo.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
     montecarlo.add_argument("--out", type=Path, required=True, help="output folder")
     montecarlo.add_argument("--no-progress", action="store_true", help="no progress bar")
+    montecarlo.add_argument(
+        "--engine",
+        choices=("ensemble", "compiled"),
+        default="ensemble",
+        help="ensemble: runs side by side in SIMD lanes (default); compiled: one run at a time",
+    )
     montecarlo.set_defaults(handler=command_montecarlo)
     return parser
 

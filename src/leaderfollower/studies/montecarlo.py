@@ -12,7 +12,7 @@ import csv
 import dataclasses
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,12 +23,16 @@ from tqdm import tqdm
 
 from leaderfollower.core.closedloop import TAU, E, signals_along
 from leaderfollower.core.layout import THETA, X, Y
+from leaderfollower.engine import ensemble
 from leaderfollower.engine.fleet import fleet_arrays, initial_state, state_layout
 from leaderfollower.engine.results import SETTLE_TOLERANCE, Result, outcome, write_json
-from leaderfollower.engine.simulation import ENGINES, STATUS_NAMES, failure_message, simulate
+from leaderfollower.engine.simulation import ENGINES, STATUS_NAMES, Trajectory, failure_message, simulate
 from leaderfollower.scenario.types import InitialState, MonteCarlo, Scenario
 
 RUN_STATUS = {"finished": "ok", "diverged": "diverged", "failed": "failed"}
+STUDY_ENGINES = ("ensemble", "compiled")
+"""``ensemble``: runs side by side in SIMD lanes (:mod:`leaderfollower.engine.ensemble`);
+``compiled``: one run at a time with the scenario's ``[solver] engine``."""
 ROBOT_COLUMNS = ("x0", "y0", "theta0", "final_e", "settle_time", "peak_tau")
 
 
@@ -144,9 +148,10 @@ class _RunContext:
     """What every run of a study shares (fleet arrays, layout, nominal state); ``row`` is
     thread-safe: each run gets its own signal workspace."""
 
-    def __init__(self, scenario: Scenario, spec: MonteCarlo) -> None:
+    def __init__(self, scenario: Scenario, spec: MonteCarlo, engine: str = "ensemble") -> None:
         self.scenario = scenario
         self.spec = spec
+        self.engine = engine if ensemble_supports(scenario) else "compiled"
         self.fleet = fleet_arrays(scenario)
         self.layout = state_layout(scenario)
         self.nominal = initial_state(scenario)
@@ -190,6 +195,60 @@ class _RunContext:
                 row[f"{name}_{key}"] = float(values[key][i])
         return row
 
+    def rows(self, runs: Sequence[int]) -> list[dict[str, Any]]:
+        """The rows of runs ``runs``: with the ensemble engine, integrated side by side."""
+        if self.engine != "ensemble":
+            return [self.row(run) for run in runs]
+        scenario, layout = self.scenario, self.layout
+        y0s = np.tile(self.nominal, (len(runs), 1))
+        for y0, run in zip(y0s, runs, strict=True):
+            layout.blocks(y0)[:, [X, Y, THETA]] = initial_conditions(scenario, self.spec, run)
+        tolerance = getattr(scenario.output, "settle_tolerance", SETTLE_TOLERANCE)
+        done = ensemble.simulate_runs(self.fleet, y0s, scenario.sample_times, scenario.solver, tolerance)
+        rows = []
+        for r, run in enumerate(runs):
+            blocks = layout.blocks(y0s[r])
+            values = {
+                "final_e": done.final_e[r],
+                "settle_time": done.settle_time[r],
+                "peak_tau": done.peak_tau[r],
+                "final_theta_tilde": done.final_theta_tilde[r],
+                "x0": blocks[:, X],
+                "y0": blocks[:, Y],
+                "theta0": blocks[:, THETA],
+            }
+            empty = np.empty(0)
+            stopped = Trajectory(empty, empty, int(done.status[r]), float(done.t_stop[r]), int(done.bad_component[r]),
+                                 0, 0, 0, 0.0)  # fmt: skip
+            row: dict[str, Any] = {
+                "run": run,
+                "status": RUN_STATUS[STATUS_NAMES[stopped.status]],
+                "t_stop": stopped.t_stop,
+                "initial_distance": float(done.initial_distance[r]),
+                "message": failure_message(scenario, layout, stopped),
+            }
+            for i, name in enumerate(self.names):
+                for key in self.per_robot:
+                    row[f"{name}_{key}"] = float(values[key][i])
+            rows.append(row)
+        return rows
+
+
+def ensemble_supports(scenario: Scenario) -> bool:
+    """Whether the ensemble engine can run this scenario's study: not SciPy's own DOP853 (the
+    validation route) and not a sampled-data robot loop."""
+    return scenario.solver.engine == "compiled" and getattr(scenario, "robot_loop", None) is None
+
+
+def batches(runs: int, workers: int, engine: str) -> list[range]:
+    """Run ids in the batches handed to threads: one run each for the compiled engine; for the
+    ensemble, several lanes' worth, so lanes stay full, but at least 4 batches per thread."""
+    if engine != "ensemble":
+        size = 1
+    else:
+        size = min(16 * ensemble.LANES, max(4 * ensemble.LANES, math.ceil(runs / (4 * workers))))
+    return [range(start, min(start + size, runs)) for start in range(0, runs, size)]
+
 
 def montecarlo(
     scenario: Scenario,
@@ -198,6 +257,7 @@ def montecarlo(
     workers: int | None = None,
     progress: bool = False,
     on_run: Callable[[int, int], None] | None = None,
+    engine: str = "ensemble",
 ) -> Study:
     """Simulate ``runs`` runs of ``scenario`` from random initial poses and tabulate their outcome.
 
@@ -205,8 +265,11 @@ def montecarlo(
     spread over ``workers`` threads (default: all cores; 1 runs them in the calling thread), each
     run with its own adaptive steps. ``on_run(done, total)`` is called after each run. Ctrl-C
     (KeyboardInterrupt) stops the study: the runs finished so far are returned, with
-    ``interrupted=True``.
+    ``interrupted=True``. ``engine`` is one of STUDY_ENGINES (the ensemble falls back to one run
+    at a time where it does not apply, see :func:`ensemble_supports`).
     """
+    if engine not in STUDY_ENGINES:
+        raise ValueError(f"unknown engine {engine!r} (expected one of {', '.join(STUDY_ENGINES)})")
     spec = scenario.montecarlo or MonteCarlo()
     spec = dataclasses.replace(spec, runs=spec.runs if runs is None else runs, seed=spec.seed if seed is None else seed)
     workers = min(workers or os.cpu_count() or 1, spec.runs)
@@ -221,10 +284,11 @@ def montecarlo(
             on_run(len(rows), spec.runs)
 
     try:
-        context = _RunContext(scenario, spec)
+        context = _RunContext(scenario, spec, engine)
         if workers == 1:
-            for run in range(spec.runs):
-                record(context.row(run))
+            for batch in batches(spec.runs, workers, context.engine):
+                for row in context.rows(batch):
+                    record(row)
         else:
             interrupted = _run_in_threads(context, workers, record)
     except KeyboardInterrupt:
@@ -239,13 +303,14 @@ def _run_in_threads(context: _RunContext, workers: int, record: Callable[[dict[s
     """Run the study over threads (the compiled engine releases the GIL); returns whether it was
     interrupted. Runs under way when Ctrl-C arrives finish (a run takes milliseconds) and are kept."""
     pool = ThreadPoolExecutor(max_workers=workers)
-    futures = [pool.submit(context.row, run) for run in range(context.spec.runs)]
+    futures = [pool.submit(context.rows, batch) for batch in batches(context.spec.runs, workers, context.engine)]
     recorded: set[int] = set()
     interrupted = False
     try:
         for future in as_completed(futures):
             recorded.add(id(future))
-            record(future.result())
+            for row in future.result():
+                record(row)
     except KeyboardInterrupt:
         interrupted = True
         for future in futures:
@@ -254,7 +319,8 @@ def _run_in_threads(context: _RunContext, workers: int, record: Callable[[dict[s
         for future in futures:
             if id(future) not in recorded and not future.cancelled():
                 recorded.add(id(future))
-                record(future.result())
+                for row in future.result():
+                    record(row)
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
     return interrupted
