@@ -1,0 +1,235 @@
+"""The ensemble engine: runs side by side in SIMD lanes give the scalar engine's steps and outcomes."""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+
+import numpy as np
+import pytest
+from conftest import random_tree_scenario
+from numba import njit
+
+from leaderfollower.core.closedloop import ACCEL, ETA, SIGNAL_COLUMNS, TAU, E, fleet_rhs, signals_along
+from leaderfollower.core.layout import ADAPTIVE, DYNAMIC, KINEMATIC, THETA, X, Y
+from leaderfollower.engine import dop853, ensemble
+from leaderfollower.engine.fleet import fleet_arrays, initial_state, state_layout
+from leaderfollower.engine.results import _outcome
+from leaderfollower.scenario.types import MonteCarlo, Output, SetpointReference, VanishingReference
+from leaderfollower.studies.montecarlo import initial_conditions, montecarlo
+
+L = ensemble.LANES
+
+
+def _short(scenario, controller=None, duration=6.0, **solver):
+    solver = {"rtol": 1e-6, "atol": 1e-8, **solver}
+    return dataclasses.replace(
+        scenario,
+        controller=controller or scenario.controller,
+        duration=duration,
+        output=Output(dt=0.05),
+        solver=dataclasses.replace(scenario.solver, **solver),
+        montecarlo=MonteCarlo(runs=20, seed=5, position_spread=3.0, heading_spread=3.0),
+    )
+
+
+def _initial_states(scenario, runs):
+    layout, nominal, spec = state_layout(scenario), initial_state(scenario), scenario.montecarlo
+    y0s = np.tile(nominal, (runs, 1))
+    for run in range(runs):
+        layout.blocks(y0s[run])[:, [X, Y, THETA]] = initial_conditions(scenario, spec, run)
+    return y0s
+
+
+def _scalar_runs(scenario, y0s):
+    """dop853.integrate run by run: (status, t_stop, bad, samples, nfev, accepted, rejected), states."""
+    fleet, times, solver = fleet_arrays(scenario), scenario.sample_times, scenario.solver
+    results = []
+    for y0 in y0s:
+        states = np.full((times.size, y0.size), np.nan)
+        bound, limit = solver.divergence_bound, solver.max_steps
+        status = dop853.integrate(fleet, y0, 0.0, times[-1], times, solver.rtol, solver.atol, bound, limit, states)
+        results.append((status, states))
+    return results
+
+
+def _reduce(times, states, fleet, tolerance, ok):
+    """The outcome of one run's samples by results' own reduction, at ``tolerance``."""
+    signals = signals_along(times, states, fleet)
+    n = fleet.parents.size
+    final_e, settle, peak, theta_tilde = (np.empty(n) for _ in range(4))
+    theta_hat = states[:, 3:].reshape(times.size, n, -1)[:, :, 6:9] if fleet.controller == ADAPTIVE else None
+    if theta_hat is None:
+        theta_hat = np.full((times.size, n, 3), np.nan)
+    distance = _outcome(
+        times, signals[:, :, E : E + 3], signals[:, :, TAU : TAU + 2], np.ascontiguousarray(theta_hat),
+        fleet.params, tolerance if ok else -1.0, final_e, settle, peak, theta_tilde,
+    )  # fmt: skip
+    return final_e, settle, peak, theta_tilde, distance
+
+
+def _lanes(fleet, t, states):
+    """lanes_rhs on up to LANES states (rows of ``states``) at times ``t``: ẏ (lanes, n) and signals."""
+    count, n = states.shape
+    y = np.zeros(n * L)
+    y.reshape(n, L)[:, :count] = states.T
+    dy = np.zeros(n * L)
+    sig = np.zeros((fleet.parents.size + 1) * ensemble.SIG_ROWS * L)
+    times = np.zeros(L)
+    times[:count] = t
+    stack = np.zeros(2 * fleet.stack.shape[0] * L)
+    ensemble.lanes_rhs(fleet, times, y, 0, dy, 0, sig, np.zeros(ensemble.SCRATCH_ROWS * L), stack, 0, count)
+    return dy.reshape(n, L)[:, :count].T, sig.reshape(-1, ensemble.SIG_ROWS, L)[:, :, :count]
+
+
+REFERENCES = {
+    "expression": None,
+    "vanishing": VanishingReference(a=50.0, b=100.0, v0=1.0, omega0=1.0),
+    "setpoint": SetpointReference(),
+}
+
+
+@pytest.mark.parametrize("controller", ["kinematic", "dynamic", "adaptive"])
+@pytest.mark.parametrize("reference", ["expression", "vanishing", "setpoint", "table"])
+def test_lanes_vector_field_agrees_with_fleet_rhs(controller, reference, paper):
+    """Every lane of the branch-free vector field equals fleet_rhs at its own state and time, to
+    rounding, including e_θ inside sinc's series range, |e| = 0 and the dead zone of F (12)."""
+    if reference == "table":
+        scenario = dataclasses.replace(paper("recorded-reference"), controller=controller)
+    else:
+        scenario = random_tree_scenario(controller, robots=6, seed=11)
+        if REFERENCES[reference] is not None:
+            scenario = dataclasses.replace(scenario, reference=REFERENCES[reference])
+    fleet, y0 = fleet_arrays(scenario), initial_state(scenario)
+    layout = state_layout(scenario)
+    rng = np.random.default_rng(2)
+    states = y0 + rng.normal(scale=[1.0] * 3 + [0.5] * (y0.size - 3), size=(L, y0.size))
+    times = rng.uniform(0.0, 40.0, L)
+    leader = int(scenario.tree.order[0])  # follows the reference
+    blocks = layout.blocks(states)
+    blocks[0, leader, THETA] = states[0, 2] - 1e-3  # e_θ in the series range of sinc
+    blocks[1, leader, [X, Y, THETA]] = states[1, :3] - np.array(scenario.robots[leader].offset + (0.0,))  # e = 0
+    dy, sig = _lanes(fleet, times, states)
+    expected_signals = np.empty((fleet.parents.size, SIGNAL_COLUMNS))
+    for k in range(L):
+        expected = np.empty(y0.size)
+        fleet_rhs(times[k], states[k], fleet, expected, expected_signals)
+        np.testing.assert_allclose(dy[k], expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+        rows = sig[:-1, :, k]
+        scale = np.abs(expected_signals).max()
+        for mine, theirs in (
+            (ensemble.SIG_V, ETA), (ensemble.SIG_W, ETA + 1), (ensemble.SIG_AV, ACCEL), (ensemble.SIG_AW, ACCEL + 1),
+            (ensemble.SIG_E, E), (ensemble.SIG_E + 1, E + 1), (ensemble.SIG_E + 2, E + 2),
+            (ensemble.SIG_TAU, TAU), (ensemble.SIG_TAU + 1, TAU + 1),
+        ):  # fmt: skip
+            np.testing.assert_allclose(rows[:, mine], expected_signals[:, theirs], rtol=1e-12, atol=1e-12 * scale)
+
+
+CASES = {
+    "kinematic": lambda paper: _short(paper("paper-pe-dynamic"), "kinematic"),
+    "dynamic": lambda paper: _short(paper("paper-pe-dynamic")),
+    "adaptive": lambda paper: _short(paper("paper-pe-adaptive"), duration=3.0),
+    "random-tree": lambda paper: _short(random_tree_scenario("adaptive", robots=6, seed=4), duration=3.0),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_ensemble_takes_the_scalar_engines_steps_and_gives_its_outcomes(case, paper):
+    """20 runs in 8 lanes (refill and compaction): the steps of dop853.integrate run by run, and
+    outcomes within 1e-6 relative of results' reduction of its samples."""
+    scenario = CASES[case](paper)
+    runs = 20
+    y0s = _initial_states(scenario, runs)
+    fleet, times = fleet_arrays(scenario), scenario.sample_times
+    done = ensemble.simulate_runs(fleet, y0s, times, scenario.solver)
+    scalar = _scalar_runs(scenario, y0s)
+    same_steps = [
+        (done.accepted[r], done.rejected[r]) == (status[5], status[6]) for r, (status, _) in enumerate(scalar)
+    ]
+    assert np.mean(same_steps) >= 0.99
+    for r, (status, states) in enumerate(scalar):
+        assert done.status[r] == status[0] == dop853.FINISHED
+        assert done.samples[r] == status[3] == times.size
+        if same_steps[r]:
+            assert done.nfev[r] == status[4]
+        final_e, settle, peak, theta_tilde, distance = _reduce(times, states, fleet, 1e-3, True)
+        np.testing.assert_allclose(done.final_e[r], final_e, rtol=1e-6)
+        np.testing.assert_allclose(done.peak_tau[r], peak, rtol=1e-6)
+        np.testing.assert_allclose(done.settle_time[r], settle, rtol=1e-6)
+        np.testing.assert_allclose(done.final_theta_tilde[r], theta_tilde, rtol=1e-6)
+        assert done.initial_distance[r] == pytest.approx(distance, rel=1e-6)
+
+
+def test_outcomes_are_results_reduction_of_the_same_samples_at_any_tolerance(paper):
+    """On the ensemble's own samples, the streamed outcomes equal results._outcome's (to the
+    rounding of the vector field): the settle tolerance is a parameter, not a constant."""
+    scenario = _short(paper("paper-pe-adaptive"), duration=4.0)
+    y0s = _initial_states(scenario, 10)
+    fleet, times = fleet_arrays(scenario), scenario.sample_times
+    for tolerance in (0.3, 0.05):
+        done = ensemble.simulate_runs(fleet, y0s, times, scenario.solver, tolerance, keep_states=True)
+        settled = 0
+        for r in range(len(y0s)):
+            final_e, settle, peak, theta_tilde, distance = _reduce(times, done.states[r], fleet, tolerance, True)
+            np.testing.assert_allclose(done.final_e[r], final_e, rtol=1e-12)
+            np.testing.assert_allclose(done.peak_tau[r], peak, rtol=1e-12)
+            np.testing.assert_array_equal(done.settle_time[r], settle)
+            np.testing.assert_allclose(done.final_theta_tilde[r], theta_tilde, rtol=1e-12)
+            assert done.initial_distance[r] == pytest.approx(distance, rel=1e-12)
+            settled += np.isfinite(settle).sum()
+        assert 0 < settled < 10 * len(scenario.robots)  # the tolerance decides something
+
+
+def test_diverging_and_step_limited_runs_stop_where_the_scalar_engine_stops(paper):
+    base = _short(paper("paper-pe-dynamic"), duration=5.0)
+    for solver in ({"divergence_bound": 20.0}, {"max_steps": 40}):
+        scenario = dataclasses.replace(base, solver=dataclasses.replace(base.solver, **solver))
+        y0s = _initial_states(scenario, 12)
+        done = ensemble.simulate_runs(fleet_arrays(scenario), y0s, scenario.sample_times, scenario.solver)
+        scalar = _scalar_runs(scenario, y0s)
+        statuses = [status[0] for status, _ in scalar]
+        assert statuses.count(dop853.FINISHED) < len(statuses)  # some runs stop early
+        for r, (status, _) in enumerate(scalar):
+            assert (done.status[r], done.bad_component[r], done.samples[r]) == (status[0], status[2], status[3])
+            assert done.t_stop[r] == pytest.approx(status[1], rel=1e-9)
+            if status[0] != dop853.FINISHED:
+                assert np.all(np.isnan(done.settle_time[r]))
+
+
+def test_montecarlo_rows_of_both_engines_agree(paper):
+    scenario = _short(paper("paper-pe-adaptive"), duration=3.0)
+    scenario = dataclasses.replace(scenario, montecarlo=dataclasses.replace(scenario.montecarlo, runs=10))
+    fast = montecarlo(scenario, workers=2, engine="ensemble")
+    exact = montecarlo(scenario, workers=2, engine="compiled")
+    assert fast.columns == exact.columns and len(fast.rows) == len(exact.rows) == 10
+    for a, b in zip(fast.rows, exact.rows, strict=True):
+        assert (a["run"], a["status"], a["message"]) == (b["run"], b["status"], b["message"])
+        for column in fast.columns[2:-1]:
+            assert a[column] == pytest.approx(b[column], rel=1e-6, nan_ok=True), column
+    with pytest.raises(ValueError, match="unknown engine"):
+        montecarlo(scenario, engine="fast")
+
+
+@pytest.mark.parametrize("controller", [KINEMATIC, DYNAMIC, ADAPTIVE])
+def test_the_robot_lane_loop_compiles_to_vector_instructions(controller):
+    """LLVM vectorises the lane loop only when its accesses are analysable (unsigned indices,
+    flat tables, a scratch table): a build that loses that loses the engine's speed."""
+    scenario = random_tree_scenario(("kinematic", "dynamic", "adaptive")[controller], robots=3)
+    fleet, y0 = fleet_arrays(scenario), initial_state(scenario)
+    robot = ensemble._robot_lanes
+
+    def one_robot(fleet, y, dy, sig, scr, lo, hi):
+        if fleet.controller == KINEMATIC:
+            robot(KINEMATIC, fleet, 1, lo, hi, y, 0, dy, 0, sig, scr)
+        elif fleet.controller == DYNAMIC:
+            robot(DYNAMIC, fleet, 1, lo, hi, y, 0, dy, 0, sig, scr)
+        else:
+            robot(ADAPTIVE, fleet, 1, lo, hi, y, 0, dy, 0, sig, scr)
+
+    fresh = njit(nogil=True, error_model="numpy")(one_robot)  # the cached kernel cannot be inspected
+    n = y0.size
+    fresh(fleet, np.repeat(y0, L), np.zeros(n * L), np.zeros(4 * ensemble.SIG_ROWS * L),
+          np.zeros(ensemble.SCRATCH_ROWS * L), 0, L)  # fmt: skip
+    (assembly,) = fresh.inspect_asm().values()
+    packed = re.findall(r"\n\s+v\w+pd\s[^\n]*%[yz]mm", assembly)  # packed double arithmetic on 256/512-bit registers
+    assert len(packed) > 50, "the lane loop was not vectorised"
