@@ -7,6 +7,8 @@
    controller, with all cores against one.
 3. scaling in N: wall time of one vector-field evaluation per robot at N = 4 ... 1000, relative
    to N = 64.
+4. the ensemble engine (runs side by side in SIMD lanes) against dop853.integrate on the same
+   runs, and the montecarlo study with either engine, all over all cores.
 """
 
 from __future__ import annotations
@@ -182,10 +184,97 @@ def scaling() -> None:
     print(f"   spread from N = 64 on: {flat:.2f}x   (target <= 1.3x)")
 
 
+def ensemble_throughput(runs: int) -> None:
+    """4. The ensemble engine against dop853.integrate on the same runs, both over all cores."""
+    from leaderfollower.engine import ensemble
+
+    cores = os.cpu_count() or 1
+    print(
+        f"4. ensemble engine ({ensemble.LANES} lanes), {runs} runs, rtol 1e-6, paper poses +- 3 m / +- 3.14 rad, "
+        f"{cores} threads, robot-s per wall second (best of 2), ratios to dop853.integrate on the same runs"
+    )
+    for controller, duration in (("kinematic", 30.0), ("dynamic", 30.0), ("dynamic", 100.0), ("adaptive", 30.0)):
+        _ensemble_case(controller, duration, runs, cores)
+
+
+def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    from leaderfollower.engine import dop853, ensemble
+    from leaderfollower.engine.fleet import state_layout
+    from leaderfollower.studies.montecarlo import batches, initial_conditions
+
+    scenario = paper(f"paper-pe-{'adaptive' if controller == 'adaptive' else 'dynamic'}", 1e-6, 1e-8)
+    spec = MonteCarlo(runs=runs, seed=1, position_spread=3.0, heading_spread=3.14)
+    scenario = dataclasses.replace(scenario, controller=controller, duration=duration, montecarlo=spec)
+    fleet, layout, times, solver = (
+        fleet_arrays(scenario),
+        state_layout(scenario),
+        scenario.sample_times,
+        scenario.solver,
+    )
+    y0s = np.tile(initial_state(scenario), (runs, 1))
+    for run in range(runs):
+        layout.blocks(y0s[run])[:, [0, 1, 2]] = initial_conditions(scenario, spec, run)
+    steps = np.zeros((runs, 2), dtype=np.int64)
+
+    def scalar(run: int) -> None:
+        states = np.empty((times.size, y0s.shape[1]))
+        result = dop853.integrate(fleet, y0s[run], 0.0, times[-1], times, solver.rtol, solver.atol,
+                                  solver.divergence_bound, solver.max_steps, states)  # fmt: skip
+        steps[run] = result[5], result[6]
+
+    chunks = batches(runs, cores, "ensemble")
+    lanes = {}
+
+    def lanes_batch(batch: range) -> None:
+        lanes[batch.start] = ensemble.simulate_runs(fleet, y0s[batch.start : batch.stop], times, solver)
+
+    ensemble.simulate_runs(fleet, y0s[:2], times, solver)  # compile / load the cache
+    montecarlo(dataclasses.replace(scenario, montecarlo=dataclasses.replace(spec, runs=2)), workers=1)
+    best = {"integrate": np.inf, "ensemble": np.inf, "montecarlo ensemble": np.inf, "montecarlo compiled": np.inf}
+    tail = 0.0
+    stamps: list[float] = []
+    with ThreadPoolExecutor(cores) as pool:
+        for _ in range(2):
+            start = time.perf_counter()
+            list(pool.map(scalar, range(runs)))
+            best["integrate"] = min(best["integrate"], time.perf_counter() - start)
+            start = time.perf_counter()
+            list(pool.map(lanes_batch, chunks))
+            best["ensemble"] = min(best["ensemble"], time.perf_counter() - start)
+            for engine in ("ensemble", "compiled"):
+                stamps.clear()
+                start = time.perf_counter()
+                montecarlo(
+                    scenario, workers=cores, engine=engine, on_run=lambda d, t: stamps.append(time.perf_counter())
+                )
+                wall = time.perf_counter() - start
+                best[f"montecarlo {engine}"] = min(best[f"montecarlo {engine}"], wall)
+                if engine == "ensemble":
+                    tail = max(tail, (stamps[-1] - stamps[int(0.95 * runs) - 1]) / (stamps[-1] - start))
+    accepted = np.concatenate([lanes[b.start].accepted for b in chunks])
+    rejected = np.concatenate([lanes[b.start].rejected for b in chunks])
+    same = np.mean((accepted == steps[:, 0]) & (rejected == steps[:, 1]))
+    rate = {name: runs * len(scenario.robots) * duration / wall for name, wall in best.items()}
+    base = rate["integrate"]
+    print(
+        f"   {controller:9s} {duration:5.0f} s   integrate {base:8.3g}   ensemble {rate['ensemble']:8.3g} "
+        f"({rate['ensemble'] / base:4.2f}x)   montecarlo --engine ensemble {rate['montecarlo ensemble']:8.3g} "
+        f"({rate['montecarlo ensemble'] / base:4.2f}x), compiled {rate['montecarlo compiled']:8.3g} "
+        f"({rate['montecarlo compiled'] / base:4.2f}x)   same steps {100 * same:.1f}%"
+    )
+    if controller == "adaptive":
+        print(
+            f"   adaptive: accepted steps per run median {np.median(steps[:, 0]):.0f}, max {steps[:, 0].max()}; "
+            f"share of the ensemble study's wall time after 95% of its runs were recorded: {100 * tail:.0f}%"
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", type=int, default=200, help="runs per Monte-Carlo measurement")
-    parser.add_argument("--only", choices=("single", "throughput", "scaling"), default=None)
+    parser.add_argument("--only", choices=("single", "throughput", "scaling", "ensemble"), default=None)
     args = parser.parse_args()
     if args.only in (None, "single"):
         single_run()
@@ -193,6 +282,8 @@ def main() -> None:
         throughput(args.runs)
     if args.only in (None, "scaling"):
         scaling()
+    if args.only in (None, "ensemble"):
+        ensemble_throughput(args.runs)
 
 
 if __name__ == "__main__":
