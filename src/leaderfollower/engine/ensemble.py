@@ -157,7 +157,7 @@ def _row(r: int) -> np.uint64:
     return uint64(r * LANES)
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _signal_lanes(ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, out, row_value, row_rate) -> None:
     """Program ``index`` of the signal bank at each lane's time ``t[k]``, with its exact derivative
     (dual numbers, as :func:`leaderfollower.signals.expressions.eval_signal`), into rows
@@ -426,6 +426,26 @@ def _robot_lanes(controller, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _kinematic_lanes(fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
+    _robot_lanes(KINEMATIC, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _dynamic_lanes(fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
+    _robot_lanes(DYNAMIC, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _adaptive_lanes(fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
+    _robot_lanes(ADAPTIVE, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
+
+
+# Each piece of the vector field is a function of its own: one function holding all of them is
+# too large for Numba's pruning of reference counts (its increments and decrements of every
+# array argument, atomic operations, cost a fifth of an attempt), and takes minutes to compile.
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def lanes_rhs(fleet: FleetArrays, t, y, y_row: int, dy, dy_row: int, sig, scr, stack, lo: int, hi: int) -> None:
     """``ẏ`` of lanes ``lo .. hi-1``, each lane at its own time ``t[k]``.
 
@@ -449,11 +469,11 @@ def lanes_rhs(fleet: FleetArrays, t, y, y_row: int, dy, dy_row: int, sig, scr, s
     controller = fleet.controller
     for i in fleet.order:
         if controller == KINEMATIC:
-            _robot_lanes(KINEMATIC, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
+            _kinematic_lanes(fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
         elif controller == DYNAMIC:
-            _robot_lanes(DYNAMIC, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
+            _dynamic_lanes(fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
         else:
-            _robot_lanes(ADAPTIVE, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
+            _adaptive_lanes(fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
 
 
 # --------------------------------------------------------------------------------------------
