@@ -143,7 +143,7 @@ SAME_STEPS = {"kinematic": 0.99, "dynamic": 0.99, "adaptive": 0.6, "random-tree"
 
 @pytest.mark.parametrize("case", list(CASES))
 def test_ensemble_takes_the_scalar_engines_steps_and_gives_its_outcomes(case, paper):
-    """20 runs in 8 lanes (refill and compaction): the steps of dop853.integrate run by run, and
+    """20 runs in LANES lanes (refill and compaction): the steps of dop853.integrate run by run, and
     outcomes within 1e-6 relative of results' reduction of its samples."""
     scenario = CASES[case](paper)
     runs = 20
@@ -178,7 +178,7 @@ def test_outcomes_are_results_reduction_of_the_same_samples_at_any_tolerance(pap
     scenario = _short(paper("paper-pe-adaptive"), duration=4.0)
     y0s = _initial_states(scenario, 10)
     fleet, times = fleet_arrays(scenario), scenario.sample_times
-    for tolerance in (0.3, 0.05):
+    for tolerance in (1.0, 0.3):
         done = ensemble.simulate_runs(fleet, y0s, times, scenario.solver, tolerance, keep_states=True)
         settled = 0
         for r in range(len(y0s)):

@@ -95,7 +95,7 @@ from leaderfollower.signals.expressions import (
 )
 from leaderfollower.signals.reference import SIGNAL_OMEGA, SIGNAL_P, SIGNAL_V
 
-LANES = 8
+LANES = 16
 """Runs integrated side by side by one thread (a compile-time constant of the kernels)."""
 
 RUNNING = -1  # lane status while its run is under way (the others are dop853's codes)

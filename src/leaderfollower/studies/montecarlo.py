@@ -242,11 +242,11 @@ def ensemble_supports(scenario: Scenario) -> bool:
 
 def batches(runs: int, workers: int, engine: str) -> list[range]:
     """Run ids in the batches handed to threads: one run each for the compiled engine; for the
-    ensemble, several lanes' worth, so lanes stay full, but at least 4 batches per thread."""
+    ensemble, a few lanes' worth (refills keep its lanes full), about two batches per thread."""
     if engine != "ensemble":
         size = 1
     else:
-        size = min(16 * ensemble.LANES, max(4 * ensemble.LANES, math.ceil(runs / (4 * workers))))
+        size = min(16 * ensemble.LANES, max(2 * ensemble.LANES, math.ceil(runs / (2 * workers))))
     return [range(start, min(start + size, runs)) for start in range(0, runs, size)]
 
 
