@@ -233,8 +233,6 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
     ensemble.simulate_runs(fleet, y0s[:2], times, solver)  # compile / load the cache
     montecarlo(dataclasses.replace(scenario, montecarlo=dataclasses.replace(spec, runs=2)), workers=1)
     best = {"integrate": np.inf, "ensemble": np.inf, "montecarlo ensemble": np.inf, "montecarlo compiled": np.inf}
-    tail = 0.0
-    stamps: list[float] = []
     with ThreadPoolExecutor(cores) as pool:
         for _ in range(2):
             start = time.perf_counter()
@@ -244,15 +242,9 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
             list(pool.map(lanes_batch, chunks))
             best["ensemble"] = min(best["ensemble"], time.perf_counter() - start)
             for engine in ("ensemble", "compiled"):
-                stamps.clear()
                 start = time.perf_counter()
-                montecarlo(
-                    scenario, workers=cores, engine=engine, on_run=lambda d, t: stamps.append(time.perf_counter())
-                )
-                wall = time.perf_counter() - start
-                best[f"montecarlo {engine}"] = min(best[f"montecarlo {engine}"], wall)
-                if engine == "ensemble":
-                    tail = max(tail, (stamps[-1] - stamps[int(0.95 * runs) - 1]) / (stamps[-1] - start))
+                montecarlo(scenario, workers=cores, engine=engine)
+                best[f"montecarlo {engine}"] = min(best[f"montecarlo {engine}"], time.perf_counter() - start)
     accepted = np.concatenate([lanes[b.start].accepted for b in chunks])
     rejected = np.concatenate([lanes[b.start].rejected for b in chunks])
     same = np.mean((accepted == steps[:, 0]) & (rejected == steps[:, 1]))
@@ -264,10 +256,16 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
         f"({rate['montecarlo ensemble'] / base:4.2f}x), compiled {rate['montecarlo compiled']:8.3g} "
         f"({rate['montecarlo compiled'] / base:4.2f}x)   same steps {100 * same:.1f}%"
     )
-    if controller == "adaptive":
+    if controller == "adaptive":  # a study cannot end before its slowest run
+        slowest = np.argsort(steps[:, 0])[-max(1, runs // 20) :]
+        start = time.perf_counter()
+        scalar(int(slowest[-1]))
+        alone = time.perf_counter() - start
         print(
             f"   adaptive: accepted steps per run median {np.median(steps[:, 0]):.0f}, max {steps[:, 0].max()}; "
-            f"share of the ensemble study's wall time after 95% of its runs were recorded: {100 * tail:.0f}%"
+            f"the slowest 5% of runs take {100 * steps[slowest, 0].sum() / steps[:, 0].sum():.0f}% of all steps; "
+            f"the slowest run alone (dop853.integrate) takes {100 * alone / best['montecarlo ensemble']:.0f}% "
+            f"of the ensemble study's wall time"
         )
 
 
