@@ -440,9 +440,10 @@ def _adaptive_lanes(fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
     _robot_lanes(ADAPTIVE, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
 
 
-# Each piece of the vector field is a function of its own: one function holding all of them is
-# too large for Numba's pruning of reference counts (its increments and decrements of every
-# array argument, atomic operations, cost a fifth of an attempt), and takes minutes to compile.
+# Each piece of the vector field is a function of its own: with all of them inlined into one, the
+# function kept Numba's atomic increments and decrements of its array arguments on every call (its
+# refcount pruning did not apply), and took minutes to compile. Whether the split removes them all
+# has not been checked.
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
