@@ -205,6 +205,7 @@ def command_montecarlo(args: argparse.Namespace) -> int:
                 on_row=table.add,
                 stop_signals=(signal.SIGINT, signal.SIGTERM),
                 settle_tolerance=_settle_tolerance(args.settle_tolerance),
+                engine=args.study_engine,
             )
             with deferred_signals():  # the rows and their summary are written whatever is pressed
                 folder.keep_on_error = True  # from here on, the rows written stay
@@ -489,6 +490,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="|e| below which a robot counts as settled (overrides [output] settle_tolerance, default 1e-3)",
     )
     montecarlo.add_argument("--no-progress", action="store_true", help="no progress bar")
+    montecarlo.add_argument(
+        "--engine",
+        dest="study_engine",
+        choices=("compiled", "ensemble"),
+        default="compiled",
+        help="compiled: one run at a time, SciPy's steps exactly (default); ensemble: runs side by side in SIMD "
+        "lanes (see docs/performance.md)",
+    )
     montecarlo.set_defaults(handler=command_montecarlo)
 
     listing = commands.add_parser(

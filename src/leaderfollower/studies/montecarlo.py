@@ -14,7 +14,7 @@ import io
 import math
 import os
 import signal
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,13 +25,17 @@ from tqdm import tqdm
 
 from leaderfollower.core.closedloop import TAU, E, signals_along
 from leaderfollower.core.layout import THETA, X, Y
+from leaderfollower.engine import ensemble
 from leaderfollower.engine.fleet import fleet_arrays, initial_state, state_layout
 from leaderfollower.engine.outputs import StreamedFile, atomic_write, deferred_signals
 from leaderfollower.engine.results import Result, outcome, write_json
-from leaderfollower.engine.simulation import ENGINES, STATUS_NAMES, failure_message, simulate
+from leaderfollower.engine.simulation import ENGINES, STATUS_NAMES, Trajectory, failure_message, simulate
 from leaderfollower.scenario.types import NAME_MAX, InitialState, MonteCarlo, Scenario
 
 RUN_STATUS = {"finished": "ok", "diverged": "diverged", "failed": "failed"}
+STUDY_ENGINES = ("ensemble", "compiled")
+"""``ensemble``: runs side by side in SIMD lanes (:mod:`leaderfollower.engine.ensemble`);
+``compiled``: one run at a time with the scenario's ``[solver] engine``."""
 ROBOT_COLUMNS = ("x0", "y0", "theta0", "final_e", "settle_time", "peak_tau")
 
 
@@ -156,9 +160,10 @@ class _RunContext:
     """What every run of a study shares (fleet arrays, layout, nominal state); ``row`` is
     thread-safe: each run gets its own signal workspace."""
 
-    def __init__(self, scenario: Scenario, spec: MonteCarlo) -> None:
+    def __init__(self, scenario: Scenario, spec: MonteCarlo, engine: str = "compiled") -> None:
         self.scenario = scenario
         self.spec = spec
+        self.engine = engine if ensemble_supports(scenario) else "compiled"
         self.fleet = fleet_arrays(scenario)
         self.layout = state_layout(scenario)
         self.nominal = initial_state(scenario)
@@ -223,6 +228,61 @@ class _RunContext:
                 row[f"{name}_{key}"] = float(values[key][i])
         return row
 
+    def rows(self, runs: Sequence[int]) -> list[dict[str, Any]]:
+        """The rows of runs ``runs``: with the ensemble engine, integrated side by side."""
+        if self.engine != "ensemble":
+            return [self.row(run) for run in runs]
+        scenario, layout = self.scenario, self.layout
+        y0s = np.tile(self.nominal, (len(runs), 1))
+        for y0, run in zip(y0s, runs, strict=True):
+            layout.blocks(y0)[:, [X, Y, THETA]] = initial_conditions(scenario, self.spec, run)
+        tolerance = scenario.output.settle_tolerance
+        done = ensemble.simulate_runs(self.fleet, y0s, scenario.sample_times, scenario.solver, tolerance)
+        rows = []
+        for r, run in enumerate(runs):
+            blocks = layout.blocks(y0s[r])
+            values = {
+                "final_e": done.final_e[r],
+                "settle_time": done.settle_time[r],
+                "peak_tau": done.peak_tau[r],
+                "final_theta_tilde": done.final_theta_tilde[r],
+                "x0": blocks[:, X],
+                "y0": blocks[:, Y],
+                "theta0": blocks[:, THETA],
+            }
+            empty = np.empty(0)
+            stopped = Trajectory(empty, empty, int(done.status[r]), float(done.t_stop[r]), int(done.bad_component[r]),
+                                 0, 0, 0, 0.0)  # fmt: skip
+            row: dict[str, Any] = {
+                "run": run,
+                "status": RUN_STATUS[STATUS_NAMES[stopped.status]],
+                "t_stop": stopped.t_stop,
+                "initial_distance": float(done.initial_distance[r]),
+                "message": failure_message(scenario, layout, stopped),
+            }
+            for i, name in enumerate(self.names):
+                for key in self.per_robot:
+                    row[f"{name}_{key}"] = float(values[key][i])
+            rows.append(row)
+        return rows
+
+
+def ensemble_supports(scenario: Scenario) -> bool:
+    """Whether the ensemble engine can run this scenario's study: not SciPy's own DOP853 (the
+    validation route) and not a sampled-data robot loop."""
+    return scenario.solver.engine == "compiled" and getattr(scenario, "robot_loop", None) is None
+
+
+def batches(runs: int, workers: int, engine: str) -> Iterator[range]:
+    """Run ids in the batches handed to threads, lazily (a study may ask for 10^9 runs): one run
+    each for the compiled engine; for the ensemble, a few lanes' worth (refills keep its lanes
+    full), about two batches per thread."""
+    if engine != "ensemble":
+        size = 1
+    else:
+        size = min(16 * ensemble.LANES, max(2 * ensemble.LANES, math.ceil(runs / (2 * workers))))
+    return (range(start, min(start + size, runs)) for start in range(0, runs, size))
+
 
 def montecarlo(
     scenario: Scenario,
@@ -234,6 +294,7 @@ def montecarlo(
     settle_tolerance: float | None = None,
     on_row: Callable[[dict[str, Any]], bool | None] | None = None,
     stop_signals: tuple[int, ...] = (signal.SIGINT,),
+    engine: str = "compiled",
 ) -> Study:
     """Simulate ``runs`` runs of ``scenario`` from random initial poses and tabulate their outcome.
 
@@ -247,10 +308,16 @@ def montecarlo(
     stops the study: the runs under way finish, and every finished run is returned, with
     ``interrupted=True`` and ``stop_signal`` the signal's number.
 
+    ``engine`` is one of STUDY_ENGINES: ``compiled`` (one run at a time, SciPy's steps exactly) or
+    ``ensemble`` (runs side by side in SIMD lanes, see :mod:`leaderfollower.engine.ensemble`; it
+    falls back to one run at a time where it does not apply, see :func:`ensemble_supports`).
+
     Returns a :class:`Study`: its ``rows`` (one dict per finished run, the columns of
     ``runs.csv``), ``summary()`` (the content of ``summary.json``), ``converged()`` and
     ``run_settle_time()`` per row.
     """
+    if engine not in STUDY_ENGINES:
+        raise ValueError(f"unknown engine {engine!r} (expected one of {', '.join(STUDY_ENGINES)})")
     if settle_tolerance is not None:
         output = dataclasses.replace(scenario.output, settle_tolerance=settle_tolerance)
         scenario = dataclasses.replace(scenario, output=output)
@@ -274,10 +341,10 @@ def montecarlo(
 
     with deferred_signals(stop_signals, deliver=False) as received:
         try:
-            context = _RunContext(scenario, spec)
+            context = _RunContext(scenario, spec, engine)
             if workers == 1:
-                for run in range(spec.runs):
-                    if received or not record(context.row(run)):
+                for batch in batches(spec.runs, workers, context.engine):
+                    if received or not all([record(row) for row in context.rows(batch)]):
                         stopped = True
                         break
             else:
@@ -310,19 +377,25 @@ def _run_in_threads(
     way finish and are kept."""
     total = context.spec.runs
     window = workers * RUNS_PER_WORKER
+    work = batches(total, workers, context.engine)
     pending: set[Future] = set()
     submitted = 0
     stopped = False
+
+    def keep(rows: list[dict[str, Any]]) -> bool:
+        return all([record(row) for row in rows])  # every row is kept, even after a False
+
     with ThreadPoolExecutor(max_workers=workers) as pool:
         try:
             while (submitted < total or pending) and not stopped:
                 while submitted < total and len(pending) < window:
-                    pending.add(pool.submit(context.row, submitted))
-                    submitted += 1
+                    batch = next(work)
+                    pending.add(pool.submit(context.rows, batch))
+                    submitted += len(batch)
                 done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
                 for future in done:
                     pending.discard(future)
-                    if not record(future.result()):
+                    if not keep(future.result()):
                         stopped = True
                 stopped = stopped or bool(received)
         except KeyboardInterrupt:  # raised by on_run: its row is kept, the study stops
@@ -332,7 +405,7 @@ def _run_in_threads(
         for future in pending:
             if not future.cancelled():
                 try:
-                    record(future.result())
+                    keep(future.result())
                 except KeyboardInterrupt:
                     pass
     return stopped or submitted < total
