@@ -192,6 +192,7 @@ def scaling() -> None:
     print(f"   spread from N = 64 on: {flat:.2f}x   (target <= 1.3x)")
 
 
+SWEEP_CHUNK = 64  # the default --chunk of the command
 SWEEP_TEXT = """base = "{base}"
 name = "bench"
 [axes]
@@ -230,7 +231,7 @@ def sweep_overhead(runs: int) -> None:
                 for repeat in range(THROUGHPUT_REPEATS):  # interleaved, best of each
                     out = Path(folder) / f"out{repeat}"
                     start = time.perf_counter()
-                    run_sweep(sweep, out, client, 16, prepare(sweep, out, 16, False))
+                    run_sweep(sweep, out, client, SWEEP_CHUNK, prepare(sweep, out, SWEEP_CHUNK, False))
                     best_sweep = min(best_sweep, time.perf_counter() - start)
                     start = time.perf_counter()
                     for scenario in scenarios:
@@ -430,7 +431,7 @@ def main() -> None:
     if args.only in (None, "scaling"):
         scaling()
     if args.only in (None, "sweep"):
-        sweep_overhead(args.runs // 2)
+        sweep_overhead(args.runs)
     if args.only in (None, "sampled"):
         sampled_loop()
     if args.only in (None, "run"):

@@ -76,11 +76,15 @@ class Sweep:
         return self.spec.runs
 
     def chunks(self, size: int) -> list[tuple[int, int, int, int]]:
-        """``(chunk, point, first run, end run)`` of every task, chunk ids in order."""
+        """``(chunk, point, first run, end run)`` of every task, chunk ids in order: each point's
+        runs cut into chunks of at most ``size`` runs, of sizes that differ by one at most (so that
+        no short chunk is left to run alone at the end)."""
+        count = math.ceil(self.runs / size)
+        bounds = [k * self.runs // count for k in range(count + 1)]
         tasks = []
         for point in range(len(self.points)):
-            for start in range(0, self.runs, size):
-                tasks.append((len(tasks), point, start, min(start + size, self.runs)))
+            for start, stop in zip(bounds[:-1], bounds[1:], strict=True):
+                tasks.append((len(tasks), point, start, stop))
         return tasks
 
     def columns(self, scenario: Scenario) -> tuple[str, ...]:
