@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_process import run_cli
 
 from leaderfollower.engine import outputs
 from leaderfollower.engine.outputs import MANIFEST, OutputError, OutputFolder, atomic_write
@@ -28,14 +29,7 @@ RUN_FILES = {
 
 
 def cli(*args: object, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "leaderfollower.cli", *map(str, args)],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        timeout=TIMEOUT,
-        check=False,
-    )
+    return run_cli(*args, cwd=cwd, timeout=TIMEOUT)
 
 
 def short(tmp_path: Path, name: str = "paper-pe-dynamic", duration: float = 1.0, file: str = "s.toml") -> Path:

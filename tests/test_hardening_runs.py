@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_process import run_cli
 
 from leaderfollower import cli
 from leaderfollower.engine.results import SETTLE_TOLERANCE, Result
@@ -36,14 +37,7 @@ def scenario_file(tmp_path: Path, v: str | None = None, duration: float = 5.0, e
 
 
 def cli_run(*args: object, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "leaderfollower.cli", *map(str, args)],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        timeout=TIMEOUT,
-        check=False,
-    )
+    return run_cli(*args, cwd=cwd, timeout=TIMEOUT)
 
 
 def stop_time(line: str) -> float:

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from leaderfollower.engine.outputs import TEMP_PREFIX, TEMP_SUFFIX, atomic_write
+from leaderfollower.engine.results import write_json
 from leaderfollower.errors import InputError, ScenarioError
 from leaderfollower.scenario.toml import read_toml, scenario_from_dict
 from leaderfollower.scenario.types import MonteCarlo, Scenario
@@ -325,10 +326,6 @@ def _state(sweep: Sweep, chunk: int) -> dict[str, Any]:
     }
 
 
-def _write_json(path: Path, data: Any) -> None:
-    atomic_write(path, (json.dumps(data, indent=2, allow_nan=False) + "\n").encode())
-
-
 def prepare(sweep: Sweep, out: Path, chunk: int, resume: bool, create: bool = True) -> set[int]:
     """Check ``out`` against the sweep (a new folder, or the same sweep when resuming) and return
     the chunks already written; with ``create``, start the folder of a new sweep."""
@@ -352,7 +349,7 @@ def prepare(sweep: Sweep, out: Path, chunk: int, resume: bool, create: bool = Tr
     if not create:
         return set()
     (out / PARTS).mkdir(parents=True, exist_ok=True)
-    _write_json(state_file, _state(sweep, chunk))
+    write_json(state_file, _state(sweep, chunk))
     return set()
 
 
