@@ -49,6 +49,9 @@ def plain_fleet(scenario: Scenario, reference=pe_by_hand, excitation=p_by_hand) 
         reference=reference,
         excitation=excitation,
         rho_mode=scenario.excitation.rho_mode,
+        wheels=None
+        if scenario.model.coordinates == "body"
+        else np.array([(r.physical.wheel_radius, r.physical.half_axle) for r in scenario.robots]),
     )
 
 

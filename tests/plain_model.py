@@ -45,6 +45,9 @@ class PlainFleet:
     reference: Callable[[float], tuple[float, float, float, float]]  # t -> (v_r, w_r, v_r', w_r')
     excitation: Callable[[float], tuple[float, float]]  # t -> (p, p')
     rho_mode: str = "leader"  # leader: F(eta_leader) | forwarded: F(eta_reference) | minimum: the smaller
+    # (N, 2) wheel radius r and half axle b: Fukao's wheel coordinates, where M, C and the laws act on
+    # the wheel speeds (w_R, w_L) and u is the wheel torque; None: the paper's reading on (v, omega)
+    wheels: np.ndarray | None = None
 
 
 # ---------------------------------------------------------------------------
@@ -220,6 +223,13 @@ def regressor_Phi(eta_star: np.ndarray, eta_star_dot: np.ndarray, omega: float) 
     )
 
 
+def wheel_speeds_of(r: float, b: float, eta: np.ndarray) -> np.ndarray:
+    """(w_R, w_L) of a body velocity (v, omega): the wheels roll, v = r (w_R + w_L)/2 and
+    omega = r (w_R - w_L)/(2 b) (Fukao et al. 2000)."""
+    v, omega = eta
+    return np.array([(v + b * omega) / r, (v - b * omega) / r])
+
+
 def robot_dynamics(M: np.ndarray, C: np.ndarray, eta: np.ndarray, u: np.ndarray) -> np.ndarray:
     """eta' from (2): M eta' + C(omega) eta = u."""
     return np.linalg.solve(M, u - C @ eta)
@@ -367,15 +377,26 @@ def _evaluate(t: float, y: np.ndarray, fleet: PlainFleet):
             eta_tilde = eta - eta_star  # (8)
             M = inertia_matrix(m1, m2)  # true parameters, used by the plant
             C = coriolis_matrix(c, omega)
+            # The velocity the dynamics and the laws act on: eta itself, or the wheel speeds.
+            if fleet.wheels is None:
+                q, q_star, q_star_dot = eta, eta_star, eta_star_dot
+            else:
+                r, b = fleet.wheels[i]
+                q, q_star, q_star_dot = (wheel_speeds_of(r, b, z) for z in (eta, eta_star, eta_star_dot))
+            q_tilde = q - q_star
             if controller == "dynamic":
-                u = known_parameter_control(M, C, eta_star, eta_star_dot, eta_tilde, kd)
+                u = known_parameter_control(M, C, q_star, q_star_dot, q_tilde, kd)
             else:
                 theta_hat = state[6:9]
-                Phi = regressor_Phi(eta_star, eta_star_dot, omega)
-                u = Phi @ theta_hat - kd * eta_tilde  # (24a) with (25)
-                theta_hat_dot = -gamma * Phi.T @ eta_tilde  # (24b)
+                Phi = regressor_Phi(q_star, q_star_dot, omega)
+                u = Phi @ theta_hat - kd * q_tilde  # (24a) with (25)
+                theta_hat_dot = -gamma * Phi.T @ q_tilde  # (24b)
                 dy[start + 6 : start + 9] = theta_hat_dot
-            eta_dot = robot_dynamics(M, C, eta, u)  # (2) with the true M, C
+            q_dot = robot_dynamics(M, C, q, u)  # (2) with the true M, C
+            if fleet.wheels is None:
+                eta_dot = q_dot
+            else:
+                eta_dot = np.array([r * (q_dot[0] + q_dot[1]) / 2.0, r * (q_dot[0] - q_dot[1]) / (2.0 * b)])
             dy[start + 3 : start + 5] = eta_dot
             dy[start + 5] = rho_dot
 

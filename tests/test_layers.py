@@ -21,8 +21,9 @@ PACKAGE = Path(leaderfollower.__file__).parent
 BELOW = {
     "signals": set(),
     "core": {"signals"},
-    # The scenario validates its formation tree with core.graph and bounds its memory with the
-    # state layout of core.layout; core never imports the scenario (engine/fleet.py converts).
+    # The scenario validates its formation tree with core.graph, bounds its memory with the state
+    # layout of core.layout and derives (m1, m2, c) from a robot's physical parameters with
+    # core.physical; core never imports the scenario (engine/fleet.py converts).
     "scenario": {"signals", "core"},
     "engine": {"signals", "core", "scenario"},
     "robot": {"signals", "core", "scenario", "engine"},

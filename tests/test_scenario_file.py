@@ -539,7 +539,7 @@ def test_unknown_key_lists_the_keys_expected(tmp_path: Path) -> None:
         load_scenario(path)
     assert str(caught.value) == (
         f"{path}: robots[0] (R1): unknown key 'gainz' (expected one of: name, leader, offset, "
-        "initial, params, gains, estimate0, B, rho0, nominal_params, rate_hz)"
+        "initial, params, physical, gains, estimate0, B, rho0, nominal_params, rate_hz)"
     )
 
 

@@ -39,7 +39,7 @@ ETA = 6  # actual v, ω
 ETA_STAR = 8  # v*, ω* (10)
 ETA_STAR_DOT = 10  # v̇*, ω̇*
 ETA_TILDE = 12  # η - η* (8)
-U = 14  # generalised force u (22)/(24a); zero for the kinematic controller
+U = 14  # generalised force u (22)/(24a); zero for the kinematic controller (wheel coordinates: u = τ)
 TAU = 16  # wheel torques B⁻¹ u
 ACCEL = 18  # actual v̇, ω̇ (η̇* for the kinematic controller)
 RHO_DOT = 20  # ρ̇ (11)
@@ -60,6 +60,8 @@ class FleetArrays(NamedTuple):
     params: np.ndarray  # (N, 3) true m1, m2, c
     gains: np.ndarray  # (N, 5) kx, ky, ktheta, kd, gamma
     b_inverse: np.ndarray  # (N, 2, 2)
+    velocity_map: np.ndarray  # (N, 2, 2) T: generalised velocity q to η = (v, ω); identity in body coordinates
+    velocity_map_inverse: np.ndarray  # (N, 2, 2) T⁻¹: η to q (the wheel speeds in wheel coordinates)
     f_threshold: float
     rho_mode: int  # RHO_LEADER (the paper), RHO_FORWARDED or RHO_MINIMUM (core.layout)
     ops: np.ndarray  # signal programs: v_r, ω_r, p (see reference.py)
@@ -120,15 +122,23 @@ def fleet_rhs(t: float, y: np.ndarray, fleet: FleetArrays, dy: np.ndarray, signa
             a_v, a_w = vd_s, wd_s
             dy[base + RHO_KINEMATIC] = rho_dot
         else:
+            # (22)-(24) and (2) act on the generalised velocity q = T⁻¹ η: η itself in the paper's
+            # reading (T = I, exact), the wheel speeds in wheel coordinates (core.physical).
+            to_q = fleet.velocity_map_inverse[i]
+            qs1, qs2 = model.map_pair(to_q, v_s, w_s)
+            qds1, qds2 = model.map_pair(to_q, vd_s, wd_s)
+            qt1, qt2 = model.map_pair(to_q, v_t, w_t)
             if controller == ADAPTIVE:
                 h = base + THETA_HAT
                 u1, u2, dm1, dm2, dc = control.adaptive_control(
-                    y[h], y[h + 1], y[h + 2], w, v_s, w_s, vd_s, wd_s, v_t, w_t, kd, gamma
+                    y[h], y[h + 1], y[h + 2], w, qs1, qs2, qds1, qds2, qt1, qt2, kd, gamma
                 )
                 dy[h], dy[h + 1], dy[h + 2] = dm1, dm2, dc
             else:
-                u1, u2 = control.known_parameter_control(m1, m2, c, w, v_s, w_s, vd_s, wd_s, v_t, w_t, kd)
-            a_v, a_w = model.acceleration(m1, m2, c, v, w, u1, u2)
+                u1, u2 = control.known_parameter_control(m1, m2, c, w, qs1, qs2, qds1, qds2, qt1, qt2, kd)
+            q1, q2 = model.map_pair(to_q, v, w)
+            qa1, qa2 = model.generalised_acceleration(m1, m2, c, w, q1, q2, u1, u2)
+            a_v, a_w = model.map_pair(fleet.velocity_map[i], qa1, qa2)
             dy[base + V], dy[base + OMEGA], dy[base + RHO] = a_v, a_w, rho_dot
         tau1, tau2 = model.wheel_torques(fleet.b_inverse[i], u1, u2)
 

@@ -4,7 +4,8 @@ At sample ``t_k`` (period ``T``) a robot, given its own measured state and its l
 message (pose, velocities, acceleration):
 
 1. computes ``e_k`` (5), ``v*_k, ω*_k`` (10) and ``v̇*_k, ω̇*_k`` with ``ρ̇_k = -F(η_l,k) ρ_k`` (11);
-2. computes ``τ_k`` by (22) with its nominal parameters or by (24a) with ``Θ̂_k``, and clips each
+2. computes ``τ_k`` by (22) with its nominal parameters or by (24a) with ``Θ̂_k`` (on ``η`` or, in
+   wheel coordinates, on the wheel speeds ``T⁻¹ η``), and clips each
    wheel torque to ``[-τ_max, τ_max]``; the torque is held until ``t_{k+1}`` (zero-order hold);
 3. updates ``ρ_{k+1} = ρ_k exp(-F T)`` (exact under the hold) and, for the adaptive law,
    ``Θ̂_{k+1} = Θ̂_k - T γ Φ_kᵀ η̃_k`` (forward Euler of (24b)), or the normalised step
@@ -63,6 +64,8 @@ def sample_update(
     gains: np.ndarray,
     b: np.ndarray,
     b_inverse: np.ndarray,
+    velocity_map: np.ndarray,
+    velocity_map_inverse: np.ndarray,
     p: float,
     p_dot: float,
     f_threshold: float,
@@ -81,7 +84,9 @@ def sample_update(
     reference's velocity as the leader forwards it (used by ``rho_mode`` forwarded and minimum); ``nominal`` the
     ``m1, m2, c`` the known-parameter law (22) believes and the robot's own model for the sent
     acceleration; ``gains`` ``kx, ky, kθ, kd, γ``; ``theta_hat`` the estimate ``Θ̂_k`` (adaptive);
-    ``low, high`` the projection box of ``Θ̂`` (±inf: none); ``torque_limit`` inf for none.
+    ``low, high`` the projection box of ``Θ̂`` (±inf: none); ``torque_limit`` inf for none;
+    ``velocity_map`` ``T`` from the generalised velocity the laws act on to ``(v, ω)`` (identity in
+    the paper's reading, the wheel speeds' map in wheel coordinates) and ``velocity_map_inverse`` ``T⁻¹``.
     """
     kx, ky, kth, kd, gamma = gains[0], gains[1], gains[2], gains[3], gains[4]
     x_l, y_l, th_l, v_l, w_l, v_l_dot, w_l_dot = (
@@ -109,25 +114,30 @@ def sample_update(
         command1, command2 = v_s, w_s
         a_v, a_w = vd_s, wd_s
     else:
+        qs1, qs2 = model.map_pair(velocity_map_inverse, v_s, w_s)
+        qds1, qds2 = model.map_pair(velocity_map_inverse, vd_s, wd_s)
+        qt1, qt2 = model.map_pair(velocity_map_inverse, v_t, w_t)
         if controller == ADAPTIVE:
             u1, u2, dm1, dm2, dc = control.adaptive_control(
-                theta_hat[0], theta_hat[1], theta_hat[2], w, v_s, w_s, vd_s, wd_s, v_t, w_t, kd, gamma
+                theta_hat[0], theta_hat[1], theta_hat[2], w, qs1, qs2, qds1, qds2, qt1, qt2, kd, gamma
             )
             step = period
             if adaptation == NORMALIZED:
-                f11, f12, f13, f21, f22, f23 = control.regressor(w, v_s, w_s, vd_s, wd_s)
+                f11, f12, f13, f21, f22, f23 = control.regressor(w, qs1, qs2, qds1, qds2)
                 size = f11 * f11 + f12 * f12 + f13 * f13 + f21 * f21 + f22 * f22 + f23 * f23
                 step = period / (1.0 + period * gamma * size)
             for j, rate in enumerate((dm1, dm2, dc)):
                 value = theta_hat[j] + step * rate
                 out[OUT_THETA_HAT_NEXT + j] = min(max(value, low[j]), high[j])
         else:
-            u1, u2 = control.known_parameter_control(m1n, m2n, cn, w, v_s, w_s, vd_s, wd_s, v_t, w_t, kd)
+            u1, u2 = control.known_parameter_control(m1n, m2n, cn, w, qs1, qs2, qds1, qds2, qt1, qt2, kd)
         tau1, tau2 = model.wheel_torques(b_inverse, u1, u2)
         tau1, tau2 = clip(tau1, torque_limit), clip(tau2, torque_limit)
         command1 = b[0, 0] * tau1 + b[0, 1] * tau2
         command2 = b[1, 0] * tau1 + b[1, 1] * tau2
-        a_v, a_w = model.acceleration(m1n, m2n, cn, v, w, command1, command2)
+        q1, q2 = model.map_pair(velocity_map_inverse, v, w)
+        qa1, qa2 = model.generalised_acceleration(m1n, m2n, cn, w, q1, q2, command1, command2)
+        a_v, a_w = model.map_pair(velocity_map, qa1, qa2)
     out[OUT_E], out[OUT_E + 1], out[OUT_E + 2] = e_th, e_x, e_y
     out[OUT_ETA_STAR], out[OUT_ETA_STAR + 1] = v_s, w_s
     out[OUT_ETA_STAR_DOT], out[OUT_ETA_STAR_DOT + 1] = vd_s, wd_s

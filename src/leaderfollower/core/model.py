@@ -1,7 +1,10 @@
 """The robot: unicycle kinematics (1) and Lagrangian dynamics (2)-(3), as pure compiled functions.
 
-``M η̇ + C(ω) η = u`` with ``M = [[m1, m2], [m2, m1]]`` and ``C(ω) = [[0, c ω], [-c ω, 0]]``, so
-``C(ω) η = [c ω², -c ω v]``. The wheel torques are ``τ = B⁻¹ u``. Units: SI (m, rad, s, kg, N m).
+``M q̇ + C(ω) q = u`` with ``M = [[m1, m2], [m2, m1]]`` and ``C(ω) = [[0, c ω], [-c ω, 0]]``, ``ω``
+the robot's angular velocity. The generalised velocity ``q`` is ``η = (v, ω)`` in the paper's
+reading (``[model] coordinates = "body"``: ``C(ω) η = [c ω², -c ω v]``, wheel torques ``τ = B⁻¹ u``)
+or the wheel speeds ``η_w = T⁻¹ η`` in Fukao's (``"wheels"``: ``u = τ``); see
+:mod:`leaderfollower.core.physical`. Units: SI (m, rad, s, kg, N m).
 """
 
 from __future__ import annotations
@@ -29,18 +32,29 @@ def inertia_times(m1: float, m2: float, a: float, b: float) -> tuple[float, floa
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def acceleration(m1: float, m2: float, c: float, v: float, omega: float, u1: float, u2: float) -> tuple[float, float]:
-    """``η̇ = M⁻¹ (u - C(ω) η)`` of eq (2a): the robot's actual accelerations ``(v̇, ω̇)``."""
-    cv, cw = coriolis_term(c, omega, v, omega)
+def generalised_acceleration(
+    m1: float, m2: float, c: float, omega: float, q1: float, q2: float, u1: float, u2: float
+) -> tuple[float, float]:
+    """``q̇ = M⁻¹ (u - C(ω) q)`` of eq (2a) for the generalised velocity ``q`` at angular velocity ω."""
+    cv, cw = coriolis_term(c, omega, q1, q2)
     r1, r2 = u1 - cv, u2 - cw
     det = m1 * m1 - m2 * m2
     return (m1 * r1 - m2 * r2) / det, (m1 * r2 - m2 * r1) / det
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def acceleration(m1: float, m2: float, c: float, v: float, omega: float, u1: float, u2: float) -> tuple[float, float]:
+    """``η̇ = M⁻¹ (u - C(ω) η)`` of eq (2a) with ``q = η``: the accelerations ``(v̇, ω̇)``."""
+    return generalised_acceleration(m1, m2, c, omega, v, omega, u1, u2)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def map_pair(matrix: np.ndarray, a: float, b: float) -> tuple[float, float]:
+    """``matrix @ (a, b)`` for a 2x2 matrix: between body velocities and wheel speeds (``T``, ``T⁻¹``)."""
+    return matrix[0, 0] * a + matrix[0, 1] * b, matrix[1, 0] * a + matrix[1, 1] * b
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def wheel_torques(b_inverse: np.ndarray, u1: float, u2: float) -> tuple[float, float]:
     """``τ = B⁻¹ u``: the wheel torques that produce the generalised force u."""
-    return (
-        b_inverse[0, 0] * u1 + b_inverse[0, 1] * u2,
-        b_inverse[1, 0] * u1 + b_inverse[1, 1] * u2,
-    )
+    return map_pair(b_inverse, u1, u2)

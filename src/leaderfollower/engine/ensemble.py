@@ -1000,6 +1000,8 @@ def simulate_runs(
     its samples at ``times``, with ``settle_tolerance``. Releases the GIL: call it from several
     threads with different runs to use several cores.
     """
+    if not np.array_equal(fleet.velocity_map, np.tile(np.eye(2), (fleet.parents.size, 1, 1))):
+        raise ValueError("the ensemble engine integrates the paper's body coordinates only (velocity_map = I)")
     y0s = np.ascontiguousarray(y0s, dtype=float)
     times = np.ascontiguousarray(times, dtype=float)
     runs, n = y0s.shape

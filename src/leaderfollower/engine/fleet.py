@@ -34,6 +34,7 @@ def fleet_arrays(scenario: Scenario) -> FleetArrays:
     """Flatten a validated scenario for the compiled vector field."""
     robots = scenario.robots
     bank = signal_bank(scenario.reference, scenario.excitation.p)
+    maps = np.ascontiguousarray(scenario.velocity_maps(), dtype=float)
     return FleetArrays(
         controller=CONTROLLER_CODES[scenario.controller],
         parents=scenario.tree.parents.copy(),
@@ -42,6 +43,8 @@ def fleet_arrays(scenario: Scenario) -> FleetArrays:
         params=np.array([robot.params.as_array() for robot in robots], dtype=float),
         gains=np.array([robot.gains.as_array() for robot in robots], dtype=float),
         b_inverse=np.array([np.linalg.inv(np.array(robot.B)) for robot in robots], dtype=float),
+        velocity_map=maps,
+        velocity_map_inverse=np.linalg.inv(maps),
         f_threshold=float(scenario.excitation.F_threshold),
         rho_mode=RHO_MODE_CODES[scenario.excitation.rho_mode],
         ops=bank.ops,

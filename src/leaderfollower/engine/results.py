@@ -59,6 +59,7 @@ class Result:
     solver: dict[str, Any] = field(default_factory=dict)
     settle_tolerance: float = SETTLE_TOLERANCE
     robot_loop: dict[str, Any] | None = None  # the [robot_loop] settings of a sampled-data run
+    coordinates: str = "body"  # [model] coordinates: what the dynamics' velocity was (body | wheels)
 
     @property
     def ok(self) -> bool:
@@ -109,6 +110,7 @@ class Result:
         return {
             "scenario": self.scenario_name,
             "controller": self.controller,
+            "coordinates": self.coordinates,
             "status": self.status,
             "message": self.message,
             "t_final": _number(self.t[-1]) if self.t.size else None,
@@ -144,6 +146,7 @@ class Result:
             "message": self.message,
             "solver": self.solver,
             "settle_tolerance": self.settle_tolerance,
+            "coordinates": self.coordinates,
         }
         if self.robot_loop is not None:
             meta["robot_loop"] = self.robot_loop
@@ -166,6 +169,7 @@ class Result:
             solver=meta["solver"],
             settle_tolerance=float(meta.get("settle_tolerance", SETTLE_TOLERANCE)),
             robot_loop=meta.get("robot_loop"),
+            coordinates=str(meta.get("coordinates", "body")),
             **arrays,
         )
 

@@ -189,6 +189,7 @@ def build_result(scenario: Scenario, fleet: FleetArrays, trajectory: Trajectory,
     return Result(
         scenario_name=scenario.name,
         controller=scenario.controller,
+        coordinates=scenario.model.coordinates,
         t=times.copy(),
         names=np.array(scenario.names, dtype=str),
         leaders=np.array([robot.leader for robot in scenario.robots], dtype=str),

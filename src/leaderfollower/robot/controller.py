@@ -90,6 +90,9 @@ class FormationController:
     ``params`` is what the controller believes (``m1, m2, c``): the known-parameter law uses it,
     and every law uses it for the acceleration it sends in :meth:`message`. ``rate_hz`` fixes the
     period ``T`` of the updates of ``ρ`` and ``Θ̂``. ``p`` is the excitation ``p(t)`` of (10b).
+    ``velocity_map`` is ``T`` with ``(v, ω) = T q`` for the velocity ``q`` the laws act on: the
+    identity in the paper's reading, the wheel speeds' map (:func:`leaderfollower.core.physical.velocity_map`)
+    in wheel coordinates, where :meth:`step` returns the wheel torques ``(τ_R, τ_L)``.
     """
 
     def __init__(
@@ -110,6 +113,7 @@ class FormationController:
         estimate_bounds: Sequence[Sequence[float]] | None = None,
         adaptation: str = "euler",
         rho_mode: str = "leader",
+        velocity_map: Sequence[Sequence[float]] = ((1.0, 0.0), (0.0, 1.0)),
     ) -> None:
         if kind not in CONTROLLER_CODES:
             raise ValueError(f"kind: expected one of {', '.join(CONTROLLER_CODES)}, got {kind!r}")
@@ -131,6 +135,10 @@ class FormationController:
         self.period = 1.0 / float(rate_hz)
         self.b = np.array(B, dtype=float).reshape(2, 2)
         self.b_inverse = np.linalg.inv(self.b)
+        self.velocity_map = np.array(velocity_map, dtype=float).reshape(2, 2)
+        if not (np.all(np.isfinite(self.velocity_map)) and abs(np.linalg.det(self.velocity_map)) > 0.0):
+            raise ValueError(f"velocity_map: expected an invertible 2x2 matrix, got {velocity_map!r}")
+        self.velocity_map_inverse = np.linalg.inv(self.velocity_map)
         self.f_threshold = float(F_threshold)
         self.torque_limit = math.inf if torque_limit is None else float(torque_limit)
         self.leader_acceleration = leader_acceleration
@@ -169,6 +177,9 @@ class FormationController:
                 "adaptation": loop.adaptation,
             }
         nominal = getattr(robot, "nominal_params", None) or robot.params
+        model = getattr(scenario, "model", None)
+        if model is not None and model.coordinates == "wheels":
+            settings["velocity_map"] = robot.physical.velocity_map()
         return cls(
             scenario.controller,
             robot.gains.as_array(),
@@ -222,6 +233,8 @@ class FormationController:
             self.gains,
             self.b,
             self.b_inverse,
+            self.velocity_map,
+            self.velocity_map_inverse,
             float(p),
             float(p_dot),
             self.f_threshold,

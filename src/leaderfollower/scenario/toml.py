@@ -27,6 +27,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from leaderfollower.core.physical import PHYSICAL_FIELDS
 from leaderfollower.errors import ScenarioError
 from leaderfollower.scenario.bundled import bundled_path
 from leaderfollower.scenario.types import (
@@ -34,10 +35,12 @@ from leaderfollower.scenario.types import (
     ExpressionReference,
     Gains,
     InitialState,
+    ModelSettings,
     MonteCarlo,
     Noise,
     Output,
     Params,
+    Physical,
     Reference,
     Robot,
     RobotLoop,
@@ -66,7 +69,9 @@ TOP_KEYS = (
     "robots",
     "montecarlo",
     "robot_loop",
+    "model",
 )
+MODEL_KEYS = ("coordinates",)
 OUTPUT_KEYS = ("dt", "settle_tolerance", "min_separation_warning")
 SOLVER_KEYS = ("rtol", "atol", "engine", "divergence_bound", "max_steps")
 EXCITATION_KEYS = ("p", "rho0", "F_threshold", "rho_mode")
@@ -78,9 +83,11 @@ REFERENCE_KEYS = {
     "table": ("file",),
 }
 ROBOT_KEYS = (
-    "name", "leader", "offset", "initial", "params", "gains", "estimate0", "B", "rho0", "nominal_params", "rate_hz"
+    "name", "leader", "offset", "initial", "params", "physical", "gains", "estimate0", "B", "rho0", "nominal_params",
+    "rate_hz",
 )  # fmt: skip
-DEFAULT_KEYS = ("params", "gains", "estimate0", "B", "rho0", "nominal_params")
+DEFAULT_KEYS = ("params", "physical", "gains", "estimate0", "B", "rho0", "nominal_params")
+MERGED_KEYS = ("params", "physical", "gains", "nominal_params")  # tables merged key by key over [defaults]
 ROBOT_LOOP_KEYS = (
     "rate_hz",
     "torque_limit",
@@ -94,6 +101,7 @@ ROBOT_LOOP_KEYS = (
 NOISE_KEYS = ("seed", "position_std", "heading_std", "velocity_std")
 INITIAL_KEYS = ("x", "y", "theta", "v", "omega")
 PARAM_KEYS = ("m1", "m2", "c")
+PHYSICAL_KEYS = PHYSICAL_FIELDS
 GAIN_KEYS = ("kx", "ky", "ktheta", "kd", "gamma")
 
 _MISSING = object()
@@ -329,6 +337,7 @@ _SETTING_READERS: dict[str, Callable[[Any, str], Any]] = {
     "solver.max_steps": _whole,
     "excitation.p": _expression_text,
     "excitation.rho_mode": _string,
+    "model.coordinates": _string,
     "montecarlo.runs": _whole,
     "montecarlo.seed": _whole,
 }
@@ -456,6 +465,12 @@ def _robot_fields(table: Mapping[str, Any], path: str) -> dict[str, Any]:
     fields: dict[str, Any] = {}
     if "params" in table:
         fields["params"] = _number_table(table["params"], _join(path, "params"), PARAM_KEYS)
+    if "params" in table and "physical" in table:
+        raise ScenarioError(
+            _join(path, "physical"), "expected params or physical, not both (params derive from physical)"
+        )
+    if "physical" in table:
+        fields["physical"] = _number_table(table["physical"], _join(path, "physical"), PHYSICAL_KEYS)
     if "gains" in table:
         fields["gains"] = _number_table(table["gains"], _join(path, "gains"), GAIN_KEYS)
     if "estimate0" in table:
@@ -478,11 +493,18 @@ def _build_robot(
     offset: dict[str, Any],
 ) -> Robot:
     """A Robot from merged, type-checked fields; errors are reported under ``path``."""
-    params = _make(Params, _join(path, "params"), **fields.get("params", {}))
     gains = _make(Gains, _join(path, "gains"), **fields.get("gains", {}))
     extra = {key: fields[key] for key in ("estimate0", "B", "rho0", "rate_hz") if key in fields}
+    if "physical" in fields:
+        physical_path = _join(path, "physical")
+        _check_keys(fields["physical"], physical_path, PHYSICAL_KEYS, required=PHYSICAL_KEYS)
+        physical = _make(Physical, physical_path, **fields["physical"])
+        params = _make(Params, physical_path, **_params_dict(physical.model_params()))
+        extra["physical"] = physical
+    else:
+        params = _make(Params, _join(path, "params"), **fields.get("params", {}))
     if "nominal_params" in fields:  # keys not given are the robot's true params
-        nominal = {**fields.get("params", {}), **fields["nominal_params"]}
+        nominal = {**_params_dict(params), **fields["nominal_params"]}
         extra["nominal_params"] = _make(Params, _join(path, "nominal_params"), **nominal)
     return _make(
         Robot,
@@ -495,6 +517,10 @@ def _build_robot(
         **offset,
         **extra,
     )
+
+
+def _params_dict(params: Params) -> dict[str, float]:
+    return {name: getattr(params, name) for name in PARAM_KEYS}
 
 
 def _defaults(data: Mapping[str, Any], rho0: float) -> dict[str, Any]:
@@ -537,8 +563,12 @@ def _robots(data: Mapping[str, Any], defaults: Mapping[str, Any]) -> tuple[Robot
         if "rate_hz" in table:
             own["rate_hz"] = _number(table["rate_hz"], f"{path}.rate_hz")
         fields = dict(defaults)
+        # A robot's own params replace [defaults] physical, and its own physical [defaults] params.
+        for own_key, other in (("params", "physical"), ("physical", "params")):
+            if own_key in own:
+                fields.pop(other, None)
         for key, value in own.items():
-            if key in ("params", "gains", "nominal_params"):
+            if key in MERGED_KEYS:
                 fields[key] = {**defaults.get(key, {}), **value}
             else:
                 fields[key] = value
@@ -564,6 +594,7 @@ def _build(data: Any, base_dir: Path) -> Scenario:
     robots = _robots(data, defaults)
     montecarlo = _settings(data, "montecarlo", MonteCarlo, MONTECARLO_KEYS)
     robot_loop = _robot_loop(data)
+    model = _settings(data, "model", ModelSettings, MODEL_KEYS) or ModelSettings()
     return Scenario(
         name=name,
         description=description,
@@ -576,6 +607,7 @@ def _build(data: Any, base_dir: Path) -> Scenario:
         solver=solver,
         montecarlo=montecarlo,
         robot_loop=robot_loop,
+        model=model,
     )
 
 

@@ -19,11 +19,13 @@ import numpy as np
 
 from leaderfollower.core.graph import REFERENCE, FormationTree, GraphError, build_tree
 from leaderfollower.core.layout import CONTROLLER_CODES, REFERENCE_SIZE, RHO_MODE_CODES, STRIDE
+from leaderfollower.core.physical import PHYSICAL_FIELDS, PhysicalParameters, model_parameters, velocity_map
 from leaderfollower.errors import ScenarioError
 from leaderfollower.signals.expressions import ExpressionError, Program, compile_expression
 from leaderfollower.signals.reference import evaluate_signals, signal_bank
 
 CONTROLLERS = ("kinematic", "dynamic", "adaptive")
+COORDINATES = ("body", "wheels")
 MAX_SAMPLES = 10_000_000
 MAX_SAMPLED_VALUES = 500_000_000
 """Upper bounds on ``duration / dt`` and on the sampled state values (4 GB), kept in memory."""
@@ -215,6 +217,42 @@ class Params:
 
 
 @dataclass(frozen=True)
+class Physical:
+    """A differential-drive platform (Fukao et al. 2000) in SI units; ``(m1, m2, c)`` derive from it
+    (:func:`leaderfollower.core.physical.model_parameters`) and so do the wheel speeds' map ``T``."""
+
+    platform_mass: float
+    wheel_mass: float
+    wheel_radius: float
+    half_axle: float
+    com_offset: float
+    platform_inertia: float
+    wheel_inertia: float
+    motor_inertia: float
+
+    def __post_init__(self) -> None:
+        for name in ("platform_mass", "wheel_radius", "half_axle"):
+            _set(self, name, _positive(name, getattr(self, name)))
+        for name in ("wheel_mass", "platform_inertia", "wheel_inertia", "motor_inertia"):
+            _set(self, name, _non_negative(name, getattr(self, name)))
+        _set(self, "com_offset", _finite("com_offset", self.com_offset))
+
+    def as_parameters(self) -> PhysicalParameters:
+        return PhysicalParameters(*(getattr(self, name) for name in PHYSICAL_FIELDS))
+
+    def model_params(self) -> Params:
+        """``(m1, m2, c)`` of eq (3) in wheel coordinates."""
+        try:
+            return Params(*model_parameters(self.as_parameters()))
+        except ScenarioError as error:
+            raise ScenarioError("", f"these physical parameters give {error.message}") from None
+
+    def velocity_map(self) -> np.ndarray:
+        """``T``: ``(v, ω) = T (ω_R, ω_L)``."""
+        return velocity_map(self.wheel_radius, self.half_axle)
+
+
+@dataclass(frozen=True)
 class Gains:
     """Control gains: ``kx, ky, ktheta`` of (10), ``kd`` of (22)/(24a), ``gamma`` of (24b)."""
 
@@ -255,13 +293,14 @@ class Robot:
     leader: str
     initial: InitialState
     offset: Vector2  # d_x, d_y in the global frame: the leader stands at the follower's place + offset
-    params: Params = field(default_factory=Params)
+    params: Params | None = None  # None: derived from physical, or the paper's values
     gains: Gains = field(default_factory=Gains)
     estimate0: Vector3 = (0.0, 0.0, 0.0)
     B: Matrix2 = ((1.0, 0.0), (0.0, 1.0))
     rho0: float = 1.0
     nominal_params: Params | None = None  # what the known-parameter law believes (None: params)
     rate_hz: float | None = None  # this robot's controller rate in a [robot_loop] (None: the loop's)
+    physical: Physical | None = None  # the platform, from which params derive (given instead of params)
 
     def __post_init__(self) -> None:
         _name("name", self.name)
@@ -281,6 +320,17 @@ class Robot:
         _set(self, "rho0", _non_negative("rho0", self.rho0))
         if self.rate_hz is not None:
             _set(self, "rate_hz", _positive("rate_hz", self.rate_hz))
+        if self.physical is not None:
+            if not isinstance(self.physical, Physical):
+                raise ScenarioError("physical", f"expected Physical, got {self.physical!r}")
+            derived = self.physical.model_params()
+            if self.params is not None and self.params != derived:
+                raise ScenarioError("params", "expected params or physical, not both (params derive from physical)")
+            _set(self, "params", derived)
+        elif self.params is None:
+            _set(self, "params", Params())
+        elif not isinstance(self.params, Params):
+            raise ScenarioError("params", f"expected Params, got {self.params!r}")
         if self.nominal_params is None:
             _set(self, "nominal_params", self.params)
         elif not isinstance(self.nominal_params, Params):
@@ -308,6 +358,20 @@ class Excitation:
         _set(self, "F_threshold", _non_negative("F_threshold", self.F_threshold))
         if self.rho_mode not in RHO_MODE_CODES:
             raise ScenarioError("rho_mode", f"expected one of {', '.join(RHO_MODE_CODES)}, got {self.rho_mode!r}")
+
+
+@dataclass(frozen=True)
+class ModelSettings:
+    """``[model]``: what the velocity of the dynamics (2)-(3) and the laws (22), (24) is. ``body``
+    (default, the paper): ``η = (v, ω)`` with ``u = B τ``. ``wheels`` (Fukao et al., physically
+    consistent for the derived ``m1, m2, c``): the wheel speeds ``η_w = T⁻¹ η``, ``u = τ``; every
+    robot then gives ``physical`` (docs/model.md, "Wheel coordinates")."""
+
+    coordinates: str = "body"
+
+    def __post_init__(self) -> None:
+        if self.coordinates not in COORDINATES:
+            raise ScenarioError("coordinates", f"expected one of {', '.join(COORDINATES)}, got {self.coordinates!r}")
 
 
 @dataclass(frozen=True)
@@ -452,6 +516,7 @@ class Scenario:
     montecarlo: MonteCarlo | None = None
     description: str = ""  # one line, shown by `leaderfollower list` and the report
     robot_loop: RobotLoop | None = None  # absent: the continuous-time loop
+    model: ModelSettings = field(default_factory=ModelSettings)
 
     def __post_init__(self) -> None:
         _name("name", self.name)
@@ -486,6 +551,19 @@ class Scenario:
             where = robot_path(error.robot, robots[error.robot].name)
             raise ScenarioError(f"{where}.leader", str(error)) from None
         _set(self, "tree", tree)
+        if self.model.coordinates == "wheels":
+            for i, robot in enumerate(robots):
+                if robot.physical is None:
+                    raise ScenarioError(
+                        f"{robot_path(i, robot.name)}.physical",
+                        "missing: [model] coordinates = 'wheels' needs each robot's physical parameters "
+                        "(the wheel radius and half axle map the wheel speeds to v, omega)",
+                    )
+                if robot.B != ((1.0, 0.0), (0.0, 1.0)):
+                    raise ScenarioError(
+                        f"{robot_path(i, robot.name)}.B",
+                        "expected the identity with [model] coordinates = 'wheels' (the force is the wheel torque)",
+                    )
         if isinstance(self.reference, TableReference):
             if self.reference.t[0] > 0.0 or self.reference.t[-1] < self.duration:
                 raise ScenarioError(
@@ -500,6 +578,13 @@ class Scenario:
     @property
     def names(self) -> list[str]:
         return [robot.name for robot in self.robots]
+
+    def velocity_maps(self) -> np.ndarray:
+        """``T`` of every robot, (N, 2, 2): wheel speeds to ``(v, ω)`` in wheel coordinates, the
+        identity in the paper's body coordinates."""
+        if self.model.coordinates == "wheels":
+            return np.array([robot.physical.velocity_map() for robot in self.robots])
+        return np.tile(np.eye(2), (len(self.robots), 1, 1))
 
     @cached_property
     def sample_times(self) -> np.ndarray:

@@ -269,8 +269,13 @@ class _RunContext:
 
 def ensemble_supports(scenario: Scenario) -> bool:
     """Whether the ensemble engine can run this scenario's study: not SciPy's own DOP853 (the
-    validation route) and not a sampled-data robot loop."""
-    return scenario.solver.engine == "compiled" and getattr(scenario, "robot_loop", None) is None
+    validation route), not a sampled-data robot loop, and the paper's body coordinates (the lanes
+    carry their own copy of the vector field, written for ``η = (v, ω)``)."""
+    return (
+        scenario.solver.engine == "compiled"
+        and getattr(scenario, "robot_loop", None) is None
+        and scenario.model.coordinates == "body"
+    )
 
 
 def batches(runs: int, workers: int, engine: str) -> Iterator[range]:
