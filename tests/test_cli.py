@@ -556,7 +556,16 @@ def test_reproduce_writes_the_paper_figures_and_one_folder_per_scenario(tmp_path
         assert_png(out / name)
         assert name in page, f"index.html does not show {name}"
     names = {path.stem for path in bundled_scenarios()}
-    assert {p.name for p in out.iterdir() if p.is_dir()} == names
+    assert {p.name for p in out.iterdir() if p.is_dir()} == names | {"physics-check"}
+    physics = (out / "physics-check" / "index.html").read_text(encoding="utf-8")
+    assert 'href="physics-check/index.html"' in page
+    for name in cli.PHYSICS_CHECK:
+        summary = json.loads((out / name / "summary.json").read_text(encoding="utf-8"))
+        assert summary["coordinates"] == "wheels"
+        for figure in ("mujoco_vs_ideal.png", "mujoco_deviation.png"):
+            assert_png(out / "physics-check" / name / figure)
+            assert f"{name}/{figure}" in physics
+        assert "no slip" in physics
     for name in names:
         folder = out / name
         assert (folder / "results.npz").is_file(), name

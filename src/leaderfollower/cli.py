@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 import signal
 import sys
@@ -21,7 +22,13 @@ import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
-from leaderfollower.engine.outputs import OutputError, OutputFolder, deferred_signals, describe_write_error
+from leaderfollower.engine.outputs import (
+    OutputError,
+    OutputFolder,
+    atomic_write,
+    deferred_signals,
+    describe_write_error,
+)
 from leaderfollower.engine.results import Result, write_json
 from leaderfollower.errors import EXIT_BAD_INPUT, EXIT_NUMERICAL_FAILURE, EXIT_OK, InputError, ScenarioError, one_line
 from leaderfollower.scenario.types import ENGINES, MonteCarlo, Scenario
@@ -138,10 +145,41 @@ def command_reproduce(args: argparse.Namespace) -> int:
             run_pages += [figure.in_folder(scenario.name) for figure in written]
             _report(result, scenario, summary)
         figures = paper_figures(results, out) + run_pages
-        index = write_index(out, figures, summaries)
+        links, intro = _physics_check(out, scenarios, results, args.no_physics)
+        index = write_index(out, figures, summaries, intro=intro, links=links)
     print(f"wrote {index}")
     failed = [name for name, result in results.items() if not result.ok]
     return EXIT_NUMERICAL_FAILURE if failed else EXIT_OK
+
+
+PHYSICS_CHECK = ("mujoco-pe-dynamic", "mujoco-pe-adaptive")
+"""The bundled scenarios ``reproduce`` also runs in MuJoCo, for the report's physics check page."""
+
+
+def _physics_check(
+    out: Path, scenarios: Sequence[Scenario], results: dict[str, Result], skip: bool
+) -> tuple[list[tuple[str, str]], str]:
+    """Run the ``PHYSICS_CHECK`` scenarios in MuJoCo and write ``physics-check/index.html``; the
+    main index's link to it, or a note saying why it was not written."""
+    from leaderfollower.errors import MissingDependency  # noqa: PLC0415
+    from leaderfollower.robot.mujoco_loop import run_mujoco  # noqa: PLC0415
+    from leaderfollower.robot.mujoco_model import load_mujoco  # noqa: PLC0415
+    from leaderfollower.views.physics import write_physics_page  # noqa: PLC0415
+
+    if skip:
+        return [], "Physics check not run (--no-physics)."
+    try:
+        load_mujoco()
+    except MissingDependency as error:
+        print(f"leaderfollower: warning: physics check not run: {error}", file=sys.stderr)
+        return [], f"Physics check not run: {error}"
+    by_name = {scenario.name: scenario for scenario in scenarios}
+    runs = []
+    for name in PHYSICS_CHECK:
+        print(f"== {name} in MuJoCo", flush=True)
+        runs.append((run_mujoco(by_name[name]).result, results[name]))
+    write_physics_page(out / "physics-check", runs, links=[("../index.html", "back to the report")])
+    return [("physics-check/index.html", "Physics check: the PE chain in MuJoCo")], ""
 
 
 def command_animate(args: argparse.Namespace) -> int:
@@ -426,6 +464,56 @@ def command_check_pe(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def command_mujoco(args: argparse.Namespace) -> int:
+    from tqdm import tqdm  # noqa: PLC0415
+
+    from leaderfollower.engine.simulation import simulate  # noqa: PLC0415
+    from leaderfollower.robot.mujoco_loop import comparison, physics_scenario, run_mujoco  # noqa: PLC0415
+    from leaderfollower.robot.mujoco_model import load_mujoco  # noqa: PLC0415
+    from leaderfollower.scenario.toml import load_scenario  # noqa: PLC0415
+    from leaderfollower.views import physics as views  # noqa: PLC0415
+    from leaderfollower.views.report import format_summary_table  # noqa: PLC0415
+
+    scenario = load_scenario(args.scenario)
+    try:
+        scenario = physics_scenario(scenario)
+    except ScenarioError as error:
+        raise error.in_file(str(args.scenario)) from None
+    if args.video is not None and args.video.suffix.lower() != ".mp4":
+        raise InputError(f"--video: expected a file name ending in .mp4, got {args.video}")
+    if args.wheel_friction is not None and not (math.isfinite(args.wheel_friction) and args.wheel_friction > 0):
+        raise InputError(f"--wheel-friction: expected a positive number, got {args.wheel_friction}")
+    load_mujoco()  # a missing MuJoCo is bad input, found before --out is touched
+    out = _output_dir(args.out)
+    with OutputFolder(out, "mujoco", args.force):
+        with tqdm(total=scenario.duration, desc="mujoco", unit="s", file=sys.stderr, leave=False,
+                  disable=args.no_progress) as bar:  # fmt: skip
+            run = run_mujoco(scenario, wheel_friction=args.wheel_friction, progress=lambda t: bar.update(t - bar.n))
+        result = run.result
+        ideal = simulate(scenario)
+        summary = result.summary()
+        summary["physics"]["ideal"] = comparison(result, ideal)
+        result.save(out / "results.npz")
+        ideal.save(out / "ideal.npz")
+        write_json(out / "summary.json", summary)
+        atomic_write(out / "world.xml", run.xml.encode("utf-8"))
+        views.comparison_figure(result, ideal, out / views.COMPARISON)
+        views.deviation_figure(result, ideal, out / views.DEVIATION)
+    if args.video is not None:
+        _output_dir(args.video.parent if str(args.video.parent) else Path("."))
+        count = views.write_video(run, args.video, progress=not args.no_progress)
+        print(f"wrote {args.video} ({count} frames)")
+    print(format_summary_table(summary))
+    worst = max((row["max_distance"] or 0.0 for row in summary["physics"]["ideal"]["robots"]), default=0.0)
+    print(f"largest distance to the ideal model's run: {worst:.3g} m; wrote {out}")
+    if not result.ok:
+        print(f"leaderfollower: {result.scenario_name}: {result.message}", file=sys.stderr)
+        return EXIT_NUMERICAL_FAILURE
+    if summary["physics"]["slipped"]:
+        print(f"leaderfollower: warning: {result.scenario_name}: {result.message}", file=sys.stderr)
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="leaderfollower",
@@ -458,6 +546,7 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--force", action="store_true", help=FORCE_HELP)
     reproduce.add_argument("--engine", **engine)
     reproduce.add_argument("--no-animation", action="store_true", help="do not write formation.gif")
+    reproduce.add_argument("--no-physics", action="store_true", help="do not run the physics check in MuJoCo")
     reproduce.set_defaults(handler=command_reproduce)
 
     animate = commands.add_parser(
@@ -578,6 +667,22 @@ def build_parser() -> argparse.ArgumentParser:
     check_pe.add_argument("--force", action="store_true", help=FORCE_HELP)
     check_pe.add_argument("--window", type=float, default=20.0, help="window length T in seconds (default 20)")
     check_pe.set_defaults(handler=command_check_pe)
+
+    physics = commands.add_parser(
+        "mujoco",
+        help="run the formation controllers on robots simulated by MuJoCo",
+        description="Build a differential-drive MuJoCo robot from each robot's physical parameters, drive "
+        "it with its formation controller at [robot_loop] rate_hz (100 Hz when absent), and compare with the "
+        "ideal model's run: results.npz, ideal.npz, summary.json, world.xml and two figures in --out "
+        "(docs/mujoco.md). Needs pip install 'leaderfollower[mujoco]'.",
+    )
+    physics.add_argument("scenario", type=Path, help="scenario file (TOML) or a bundled scenario's name")
+    physics.add_argument("--out", type=Path, required=True, help="output folder")
+    physics.add_argument("--force", action="store_true", help=FORCE_HELP)
+    physics.add_argument("--video", type=Path, default=None, help="also render the run into this .mp4 (headless)")
+    physics.add_argument("--wheel-friction", type=float, default=None, help="the wheels' friction coefficient")
+    physics.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    physics.set_defaults(handler=command_mujoco)
     return parser
 
 

@@ -60,6 +60,7 @@ class Result:
     settle_tolerance: float = SETTLE_TOLERANCE
     robot_loop: dict[str, Any] | None = None  # the [robot_loop] settings of a sampled-data run
     coordinates: str = "body"  # [model] coordinates: what the dynamics' velocity was (body | wheels)
+    physics: dict[str, Any] | None = None  # a run in a physics engine: its settings and what it found (slip)
 
     @property
     def ok(self) -> bool:
@@ -118,6 +119,7 @@ class Result:
             "min_separation": self.min_separation(),
             "robots": robots,
             "solver": dict(self.solver),
+            **({"physics": self.physics} if self.physics is not None else {}),
         }
 
     def min_separation(self) -> dict[str, Any] | None:
@@ -150,6 +152,8 @@ class Result:
         }
         if self.robot_loop is not None:
             meta["robot_loop"] = self.robot_loop
+        if self.physics is not None:
+            meta["physics"] = self.physics
         arrays = {name: getattr(self, name) for name in ARRAYS}
         arrays["names"] = np.asarray(self.names, dtype=str)
         arrays["leaders"] = np.asarray(self.leaders, dtype=str)
@@ -170,6 +174,7 @@ class Result:
             settle_tolerance=float(meta.get("settle_tolerance", SETTLE_TOLERANCE)),
             robot_loop=meta.get("robot_loop"),
             coordinates=str(meta.get("coordinates", "body")),
+            physics=meta.get("physics"),
             **arrays,
         )
 

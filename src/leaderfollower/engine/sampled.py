@@ -464,7 +464,7 @@ def run_loop(scenario: Scenario, record_trace: bool = False) -> SampledRun:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _true_errors(states, parents, offsets):
+def true_errors(states, parents, offsets):
     """``e`` (5) of every robot at every output sample from the true poses, shape (S, N, 3)."""
     samples, n = states.shape[0], parents.size
     e = np.empty((samples, n, 3))
@@ -540,7 +540,7 @@ def sampled_result(scenario: Scenario, run: SampledRun) -> Result:
         v=blocks[:, :, 3].copy(),
         omega=blocks[:, :, 4].copy(),
         rho=held[:, :, 2].copy(),
-        e=_true_errors(states, scenario.tree.parents, np.array([r.offset for r in scenario.robots], dtype=float)),
+        e=true_errors(states, scenario.tree.parents, np.array([r.offset for r in scenario.robots], dtype=float)),
         eta_tilde=blocks[:, :, 3:5] - held[:, :, 6:8],
         tau=held[:, :, 0:2].copy(),
         theta_hat=held[:, :, 3:6].copy() if controller == ADAPTIVE else np.full((run.times.size, n, 3), np.nan),

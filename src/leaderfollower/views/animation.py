@@ -345,7 +345,7 @@ def write_animation(
         try:
             images = frames(result, times, size=size, trail=trail)
             if path.suffix.lower() == ".mp4":
-                _write_mp4(partial, images, size, fps, bar)
+                encode_mp4(partial, images, size, fps, bar)
             else:
                 _write_gif(partial, images, fps, bar)
         finally:
@@ -355,7 +355,8 @@ def write_animation(
     return int(times.size)
 
 
-def _write_mp4(path: Path, images: Iterator[np.ndarray], size: int, fps: float, bar) -> None:
+def encode_mp4(path: Path, images: Iterator[np.ndarray], size: int, fps: float, bar) -> None:
+    """Encode square RGBA frames of ``size`` pixels into an H.264 MP4 at ``path`` (bundled ffmpeg)."""
     import imageio_ffmpeg  # noqa: PLC0415
 
     writer = imageio_ffmpeg.write_frames(str(path), (size, size), fps=fps, codec="libx264", pix_fmt_in="rgba",

@@ -207,6 +207,21 @@ def _summary_html(key: str, summary: Mapping[str, Any]) -> str:
         table.append(f"<tr>{cells}</tr>")
     table += ["</tbody>", "</table>"]
     parts.append("\n".join(table))
+    physics = summary.get("physics")
+    if physics:
+        worst = max((row.get("max_rolling_violation") or 0.0 for row in physics.get("robots", [])), default=0.0)
+        slip = "wheels slipped" if physics.get("slipped") else "no slip"
+        facts = [
+            f"physics: MuJoCo {_e(physics.get('version', ''))}",
+            f"time step {_e(_fmt(physics.get('timestep')))} s",
+            f"{slip} (worst rolling violation {_e(_fmt(worst))} m/s, "
+            f"threshold {_e(_fmt(physics.get('slip_threshold')))})",
+        ]
+        ideal = physics.get("ideal")
+        if ideal:
+            far = max((row.get("max_distance") or 0.0 for row in ideal.get("robots", [])), default=0.0)
+            facts.append(f"largest distance to the ideal model's run {_e(_fmt(far))} m")
+        parts.append('<p class="solver">' + " · ".join(facts) + "</p>")
     solver = summary.get("solver") or {}
     if solver:
         stats = ", ".join(f"{_e(k)} = {_e(_fmt_stat(v))}" for k, v in solver.items())
@@ -273,8 +288,12 @@ def render_index(
     figures: Sequence[Figure],
     summaries: Mapping[str, Mapping[str, Any]],
     title: str = DEFAULT_TITLE,
+    *,
+    intro: str = "",
+    links: Sequence[tuple[str, str]] = (),
 ) -> str:
-    """The HTML text of :func:`write_index` (image paths are checked against ``outdir``).
+    """The HTML text of :func:`write_index` (image paths are checked against ``outdir``); ``intro``
+    is a paragraph of plain text under the title, ``links`` ``(href, text)`` pairs of other pages.
 
     A figure whose file name starts with ``<key>/`` (a key of ``summaries``) is shown in that
     scenario's section, under its table; the others (the paper's figures) in a section of their own.
@@ -287,7 +306,14 @@ def render_index(
         folder = PurePosixPath(_relative(outdir, figure.filename)).parts[0]
         (own[folder] if folder in own and len(PurePosixPath(figure.filename).parts) > 1 else others).append(figure)
     body = [f"<h1>{_e(title)}</h1>"]
+    if intro:
+        body.append(f'<p class="note">{_e(intro)}</p>')
+    if links:
+        body.append(
+            '<p class="links">' + " · ".join(f'<a href="{_e(href)}">{_e(text)}</a>' for href, text in links) + "</p>"
+        )
     toc = [f'<li><a href="#run-{n}">{_e(key)}</a></li>' for n, key in enumerate(keys, start=1)]
+    toc += [f'<li><a href="{_e(href)}">{_e(text)}</a></li>' for href, text in links]
     if others:
         toc.append('<li><a href="#figures">Figures</a></li>')
     if len(toc) > 1:
@@ -311,6 +337,9 @@ def write_index(
     figures: Sequence[Figure],
     summaries: Mapping[str, Mapping[str, Any]],
     title: str = DEFAULT_TITLE,
+    *,
+    intro: str = "",
+    links: Sequence[tuple[str, str]] = (),
 ) -> Path:
     """Write ``outdir/index.html`` atomically and return its path.
 
@@ -320,5 +349,5 @@ def write_index(
     """
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
-    text = render_index(outdir, figures, summaries, title)
+    text = render_index(outdir, figures, summaries, title, intro=intro, links=links)
     return atomic_write(outdir / "index.html", text.encode("utf-8"))
