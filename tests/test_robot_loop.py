@@ -197,7 +197,7 @@ def _gains(scenario: lf.Scenario, **gains) -> lf.Scenario:
 
 def test_the_adaptive_law_removes_the_error_that_wrong_nominal_parameters_leave(paper):
     # A lower damping gain kd = 3 lets the mismatch show; the adaptive law runs at 100 Hz with a
-    # 20 N m limit using the normalised step and the projection box (README, "The real robot loop").
+    # 20 N m limit using the normalised step and the projection box (docs/robot-loop.md, "The robustness study").
     loop = {"rate_hz": 100.0, "torque_limit": 20.0, "adaptation": "normalized", "estimate_bounds": BOUNDS}
     dynamic = _gains(paper("paper-pe-dynamic"), kd=3.0)
     known = lf.simulate(with_loop(_mismatched(dynamic, 0.8), duration=20.0, **loop))
