@@ -45,5 +45,10 @@ class ScenarioError(InputError):
         return ScenarioError(self.field, self.message, source)
 
 
+class MissingDependency(InputError):
+    """An optional dependency a command needs is not installed; the message says what to install
+    (exit code 2, like any input the user can fix)."""
+
+
 class NumericalFailure(Exception):
     """The integration failed (step size underflow) or diverged; exit code 3."""
