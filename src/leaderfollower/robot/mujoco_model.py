@@ -28,19 +28,31 @@ The robot (all frames right-handed, x forward, z up):
   ``ctrlrange`` the torque limit when there is one. Joint damping, armature and frictionloss are
   zero: the only forces are the motors, gravity and the contacts.
 
-The settings and why:
+The settings and why (measured in tests/test_mujoco_model.py and docs/mujoco.md):
 
-- ``timestep = 1 ms`` with the ``implicitfast`` integrator: ten steps per sample of a 100 Hz robot
-  loop; the model has no damping for the implicit part to act on, but ``implicitfast`` is MuJoCo's
-  recommended default and stays stable with the stiff contacts below. At this step the open-loop
-  speeds agree with the ideal wheel model to a few 1e-4 of their peak (tests/test_mujoco_model.py).
-- wheel contacts: friction ``1.5`` (rubber on a hard floor), ``condim = 3`` (sliding friction
-  only), the elliptic friction cone, and ``noslip_iterations = 10``: MuJoCo's contacts are soft,
-  so without the no-slip pass the wheels creep a little under any traction; the pass removes that
-  creep while the needed force stays within the cone, so the wheels roll without slipping as the
-  model assumes. A stiff normal (``solref = (4 ms, 1)``, ``solimp = (0.95, 0.99, 0.001)``) keeps the
-  wheels' sinking into the floor to a few 1e-5 m, which would otherwise shorten the rolling radius.
-- the caster: ``condim = 1``, so it carries load and never drags (Fukao's model has no caster).
+- ``timestep = 1 ms``, the ``implicitfast`` integrator: ten steps per sample of a 100 Hz robot
+  loop. The model has no damping for the implicit part to act on; ``implicitfast`` is MuJoCo's
+  recommended default, ``Euler`` gives the same numbers here and ``RK4`` is 1.7× slower for
+  no gain that matters (it cannot help the contacts). Open loop, the speeds agree with the ideal
+  wheel model to 4e-4 of their peak, the positions to 1.3 mm over 5 s.
+- wheel contacts: a sphere of radius ``r`` with ``priority = 1`` over the floor, so its own
+  parameters hold: friction ``1.5`` (rubber on a hard floor), ``condim = 3`` (sliding friction
+  only), the elliptic cone, ``solref = (2 timesteps, 1)``, the stiffest MuJoCo allows, and
+  ``solimp = (0.95, 0.99, 0.001)``. The stiffness matters twice. MuJoCo's constraints hold a
+  contact at the acceleration level without the ``J̇ q̇`` term, so a rolling wheel that turns
+  (whose contact point has a sideways acceleration ``ω v``) drifts sideways at ``ω v`` divided by
+  the stabilisation rate ``2 / timeconst``: 0.7 mm/s at 0.7 m/s² here, 4 mm/s with the default
+  time constant mixed with the floor's. And the wheels sink about 1 µm into the floor, not 0.1 mm,
+  which would shorten the rolling radius.
+- ``noslip_iterations = 10``: MuJoCo's friction is soft (a regularised force, which creeps under
+  any traction); the no-slip pass solves the friction forces again without that softness while
+  they stay within the cone. Here it removes the last few 1e-5 m/s of creep; without it the
+  numbers are within 10 % of the same.
+- the robots start with the wheels ``INITIAL_SINK = 1 µm`` into the floor, about where their weight
+  presses them: at zero depth MuJoCo has no contact yet and the first step's torque spins the
+  wheels free (a 4 cm/s kick).
+- the caster: ``condim = 1`` (frictionless: it carries load and never drags; Fukao's model has
+  no caster), ``priority = 1``, the wheels' stiffness.
 
 Everything here but the model itself is plain NumPy; MuJoCo is imported only when a function
 needs it, so ``import leaderfollower.robot.mujoco_model`` works without it and the functions that
@@ -241,6 +253,8 @@ def _robot_body(
             condim="1",
             priority="1",
             friction="0 0 0",
+            solref=_numbers(CONTACT_TIMECONST_STEPS * timestep, 1.0),
+            solimp=_numbers(*WHEEL_SOLIMP),
             material="caster",
             mass="0",
         )
