@@ -214,15 +214,16 @@ def mujoco_run(physical: PhysicalParameters, start: tuple[float, float, float], 
     return np.arange(steps + 1) * model.opt.timestep, np.array(rows).T, np.array(violations)
 
 
-@pytest.fixture(scope="module")
-def open_loop():
+@pytest.fixture(scope="module", params=[PAPER, RANDOM], ids=["paper", "random"])
+def open_loop(request):
+    """The paper's robot, and a light one (7 kg) with its centre of mass behind the axle."""
     start = (0.5, -1.0, 0.3)
-    times, measured, violations = mujoco_run(PAPER, start)
-    return measured, ideal_run(PAPER, start, times), violations
+    times, measured, violations = mujoco_run(request.param, start)
+    return measured, ideal_run(request.param, start, times), violations
 
 
 def test_open_loop_speeds_agree_with_the_ideal_model(open_loop):
-    """v and ω within 2 % of each one's peak |value| over the run (measured: 1e-4 and 4e-4)."""
+    """v and ω within 2 % of each one's peak |value| over the run (measured: 1e-4 and 4e-4 of it)."""
     measured, ideal, _ = open_loop
     for row in (3, 4):
         peak = np.abs(ideal[row]).max()
@@ -231,18 +232,19 @@ def test_open_loop_speeds_agree_with_the_ideal_model(open_loop):
 
 
 def test_open_loop_positions_agree_with_the_ideal_model(open_loop):
-    """Within 2 cm over 5 s (measured: 1.3 mm, over 9.4 m travelled), the heading within 1e-3 rad."""
+    """Within 2 cm over 5 s (measured: 1.3 mm and 1.9 mm, 9.4 m and 14 m travelled), the heading
+    within 1e-3 rad."""
     measured, ideal, _ = open_loop
     assert np.hypot(*(measured[:2] - ideal[:2])).max() <= 0.02
-    assert np.hypot(*(ideal[:2, -1] - ideal[:2, 0])) > 5.0
+    assert np.hypot(*(ideal[:2, -1] - ideal[:2, 0])) > 5.0  # it went somewhere
     heading = np.angle(np.exp(1j * (measured[2] - ideal[2])))
     assert np.abs(heading).max() <= 1e-3
 
 
 def test_rolling_holds_with_normal_friction(open_loop):
-    """The measured violation stays an order of magnitude below the slip threshold (0.7 mm/s)."""
+    """The measured violation stays well below the slip threshold (0.7 mm/s and 1.8 mm/s)."""
     *_, violations = open_loop
-    assert violations.max() < 0.1 * mm.ROLLING_TOLERANCE
+    assert violations.max() < 0.25 * mm.ROLLING_TOLERANCE
 
 
 def test_low_friction_makes_the_wheels_slip_and_the_violation_shows_it():

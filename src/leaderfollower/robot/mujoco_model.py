@@ -83,7 +83,10 @@ CONTACT_TIMECONST_STEPS = 2.0
 """The wheel contacts' time constant in steps: 2, the stiffest that MuJoCo lets a contact be."""
 WHEEL_SOLIMP = (0.95, 0.99, 0.001)
 ROLLING_TOLERANCE = 0.01
-"""m/s: a :func:`rolling_violation` above this is slip (the model's own error stays below 1e-3 m/s)."""
+"""m/s: a :func:`rolling_violation` above this is slip. The model's own sideways drift is about
+``ω v × timestep`` (0.7 mm/s at the 0.7 m/s² of the open-loop test), so this holds for sideways
+accelerations below 10 m/s², about 1 g, more than a wheel with a friction coefficient below 1 can
+take anyway."""
 INITIAL_SINK = 1e-6
 """Metres the wheels start below the floor's surface: about where their weight presses them, so the
 contacts hold from the first step (at zero depth MuJoCo has no contact yet and a torque spins the
