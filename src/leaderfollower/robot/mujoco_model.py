@@ -24,6 +24,8 @@ The robot (all frames right-handed, x forward, z up):
   ``2 d`` (at least ``b / 2``) from the axle, so it carries the part of the weight that the centre
   of mass being ahead of (or behind) the axle puts off the wheels; a second one, 5 mm above the
   floor on the other side, only catches the platform if a large torque pitches it over;
+- robots touch each other only through their tyres and casters (the drawn platforms pass
+  through one another); a robot's own wheels never touch each other;
 - a torque **motor** on each hinge, ``gear = 1``, named ``{name}_right`` and ``{name}_left``, its
   ``ctrlrange`` the torque limit when there is one. Joint damping, armature and frictionloss are
   zero: the only forces are the motors, gravity and the contacts.
@@ -42,8 +44,8 @@ The settings and why (measured in tests/test_mujoco_model.py and docs/mujoco.md)
   contact at the acceleration level without the ``J̇ q̇`` term, so a rolling wheel that turns
   (whose contact point has a sideways acceleration ``ω v``) drifts sideways at ``ω v`` divided by
   the stabilisation rate ``2 / timeconst``: 0.7 mm/s at 0.7 m/s² here, 4 mm/s with the default
-  time constant mixed with the floor's. And the wheels sink about 1 µm into the floor, not 0.1 mm,
-  which would shorten the rolling radius.
+  time constant mixed with the floor's. And the wheels sink about 1 µm into the floor, not the 0.1 mm of
+  MuJoCo's default contact, which would shorten the rolling radius.
 - ``noslip_iterations = 10``: MuJoCo's friction is soft (a regularised force, which creeps under
   any traction); the no-slip pass solves the friction forces again without that softness while
   they stay within the cone. Here it removes the last few 1e-5 m/s of creep; without it the
@@ -162,11 +164,8 @@ def _check(spec: RobotSpec) -> None:
     """Reject what no rigid body can be (MuJoCo would reject it with a less helpful message)."""
     p = spec.physical
     where = f"robot {spec.name}"
-    for field in ("platform_mass", "wheel_mass", "wheel_radius", "half_axle", "platform_inertia"):
-        value = getattr(p, field)
-        if not (math.isfinite(value) and value > 0):
-            raise InputError(f"{where}: physical.{field}: expected a positive number, got {value}")
-    for field in ("wheel_inertia", "motor_inertia"):
+    positive = ("platform_mass", "wheel_mass", "wheel_radius", "half_axle", "platform_inertia")
+    for field in (*positive, "wheel_inertia", "motor_inertia"):
         value = getattr(p, field)
         if not (math.isfinite(value) and value > 0):
             raise InputError(f"{where}: physical.{field}: expected a positive number, got {value}")
@@ -415,8 +414,12 @@ def world_mjcf(
     )
     ET.SubElement(worldbody, "camera", name="top", mode="fixed", pos=_numbers(cx, cy, height), fovy="60")
     actuators = ET.Element("actuator")
+    contact = ET.Element("contact")
     for spec in robots:
         _robot_body(worldbody, spec, torque_limit, wheel_friction, timestep, actuators)
+        # a robot's two wheels never touch each other (they would, as spheres, were r > b)
+        ET.SubElement(contact, "exclude", body1=f"{spec.name}_right_wheel", body2=f"{spec.name}_left_wheel")
+    root.append(contact)
     root.append(actuators)
     ET.indent(root)
     return ET.tostring(root, encoding="unicode")
