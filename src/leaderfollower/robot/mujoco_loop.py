@@ -39,7 +39,7 @@ from leaderfollower.signals.reference import evaluate_signals, signal_bank
 
 DEFAULT_RATE_HZ = 100.0
 """The controllers' rate when the scenario has no ``[robot_loop]`` table."""
-SLIP_THRESHOLD = 0.02
+SLIP_THRESHOLD = mujoco_model.ROLLING_TOLERANCE
 """Rolling violation (m/s) above which a robot's wheels are reported as slipping."""
 VIDEO_FPS = 30.0
 
@@ -52,6 +52,7 @@ class MujocoRun(NamedTuple):
     frame_times: np.ndarray  # (F,) times of the recorded frames
     frames: np.ndarray  # (F, nq) MuJoCo's qpos at those times, to render afterwards
     free_joint_addresses: tuple[int, ...]  # where each robot's position starts in a qpos vector
+    names: tuple[str, ...]  # the robots, in scenario order
 
 
 def physics_scenario(scenario: Scenario) -> Scenario:
@@ -244,6 +245,7 @@ def run_mujoco(
         frame_times=np.array(frame_times),
         frames=np.array(frames),
         free_joint_addresses=tuple(handle.qpos for handle in handles),
+        names=tuple(scenario.names),
     )
 
 

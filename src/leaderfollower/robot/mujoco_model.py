@@ -21,11 +21,11 @@ The robot (all frames right-handed, x forward, z up):
   cylinder drawn over it is only for the eye;
 - a **caster**: a frictionless sphere (``condim = 1``, priority over the floor) fixed to the
   platform, with no mass of its own, on the side of the axle where the centre of mass is, at
-  ``2 d`` (at least ``b / 2``) from the axle, so it carries the part of the weight that the centre
+  ``4 d`` (at least ``b / 2``) from the axle, so it carries the part of the weight that the centre
   of mass being ahead of (or behind) the axle puts off the wheels; a second one, 5 mm above the
   floor on the other side, only catches the platform if a large torque pitches it over;
-- robots touch each other only through their tyres and casters (the drawn platforms pass
-  through one another); a robot's own wheels never touch each other;
+- robots never touch each other (contact bits: tyres and casters touch the floor only), as the
+  model's point robots; a robot's own wheels never touch each other;
 - a torque **motor** on each hinge, ``gear = 1``, named ``{name}_right`` and ``{name}_left``, its
   ``ctrlrange`` the torque limit when there is one. Joint damping, armature and frictionloss are
   zero: the only forces are the motors, gravity and the contacts.
@@ -38,7 +38,8 @@ The settings and why (measured in tests/test_mujoco_model.py and docs/mujoco.md)
   no gain that matters (it cannot help the contacts). Open loop, the speeds agree with the ideal
   wheel model to 4e-4 of their peak, the positions to 1.3 mm over 5 s.
 - wheel contacts: a sphere of radius ``r`` with ``priority = 1`` over the floor, so its own
-  parameters hold: friction ``1.5`` (rubber on a hard floor), ``condim = 3`` (sliding friction
+  parameters hold: friction ``3`` (high, so that the wheels roll as the model assumes: see
+  ``DEFAULT_WHEEL_FRICTION``), ``condim = 3`` (sliding friction
   only), the elliptic cone, ``solref = (2 timesteps, 1)``, the stiffest MuJoCo allows, and
   ``solimp = (0.95, 0.99, 0.001)``. The stiffness matters twice. MuJoCo's constraints hold a
   contact at the acceleration level without the ``J̇ q̇`` term, so a rolling wheel that turns
@@ -64,19 +65,24 @@ need it raise :class:`leaderfollower.errors.MissingDependency` with the line to 
 from __future__ import annotations
 
 import math
+import os
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
 
-from leaderfollower.core.physical import PhysicalParameters, velocity_map
+from leaderfollower.core.physical import PhysicalParameters, velocity_map, wheel_speeds
 from leaderfollower.errors import InputError, MissingDependency
 
 DEFAULT_TIMESTEP = 1e-3
 """Seconds per MuJoCo step: ten steps per sample of a 100 Hz robot loop."""
-DEFAULT_WHEEL_FRICTION = 1.5
-"""Sliding friction coefficient of the wheels on the floor (rubber on a hard floor)."""
+DEFAULT_WHEEL_FRICTION = 3.0
+"""Sliding friction coefficient of the wheels on the floor: high, so the wheels roll as the model
+assumes. Measured with the paper's platform (32 kg, caster 1.2 m ahead, about 120 N on each wheel)
+in the paper's PE chain at a 20 N m torque limit (``mujoco-pe-dynamic``): 20 N m asks 133 N of
+traction of a wheel, and R4's fast transient (3.6 m/s while turning and braking) slips at 1.5
+(rolling violation 3.6 m/s) and 2 (0.3 m/s), not at 3 (6.5 mm/s); rubber on concrete is about 1."""
 DEFAULT_NOSLIP_ITERATIONS = 10
 """Iterations of MuJoCo's no-slip pass, which removes the creep of its soft friction."""
 INTEGRATOR = "implicitfast"
@@ -89,6 +95,11 @@ ROLLING_TOLERANCE = 0.01
 ``ω v × timestep`` (0.7 mm/s at the 0.7 m/s² of the open-loop test), so this holds for sideways
 accelerations below 10 m/s², about 1 g, more than a wheel with a friction coefficient below 1 can
 take anyway."""
+# Contact bits: a robot's tyres and casters touch the floor and nothing else, so robots pass through
+# one another. The formation controller has no collision avoidance and the model's robots are points:
+# in the paper's PE chain R1 and R3 pass 2.5 cm apart, centre to centre.
+ROBOT_CONTYPE, ROBOT_CONAFFINITY = "2", "1"
+FLOOR_CONTYPE, FLOOR_CONAFFINITY = "1", "2"
 INITIAL_SINK = 1e-6
 """Metres the wheels start below the floor's surface: about where their weight presses them, so the
 contacts hold from the first step (at zero depth MuJoCo has no contact yet and a torque spins the
@@ -147,8 +158,10 @@ def body_velocities(physical: PhysicalParameters, omega_right: float, omega_left
     return float(t[0, 0] * omega_right + t[0, 1] * omega_left), float(t[1, 0] * omega_right + t[1, 1] * omega_left)
 
 
-def _mujoco() -> Any:
-    """The ``mujoco`` module, or a one-line error saying how to install it."""
+def load_mujoco() -> Any:
+    """The ``mujoco`` module, or a one-line error saying how to install it. Rendering is headless
+    (``MUJOCO_GL=egl``) unless the environment chose otherwise before MuJoCo was first imported."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
     try:
         import mujoco
     except ImportError:
@@ -182,10 +195,12 @@ def _check(spec: RobotSpec) -> None:
 
 
 def caster_offset(physical: PhysicalParameters) -> float:
-    """The caster's distance ahead of the axle (negative: behind): ``2 d``, at least ``b / 2``, on the side of the
-    centre of mass, so the centre of mass lies between the axle and the caster."""
+    """The caster's distance ahead of the axle (negative: behind): ``4 d``, at least ``b / 2``, on the side of the
+    centre of mass, so the centre of mass lies between the axle and the caster and the wheels carry
+    three quarters of the platform's weight. (At ``2 d`` the caster took half, and braking at 20 N m
+    per wheel shifted so much more onto it that a wheel of the paper's platform lost contact.)"""
     d, b = physical.com_offset, physical.half_axle
-    reach = max(2.0 * abs(d), 0.5 * b)
+    reach = max(4.0 * abs(d), 0.5 * b)
     return reach if d >= 0 else -reach
 
 
@@ -255,6 +270,8 @@ def _robot_body(
             condim="1",
             priority="1",
             friction="0 0 0",
+            contype=ROBOT_CONTYPE,
+            conaffinity=ROBOT_CONAFFINITY,
             solref=_numbers(CONTACT_TIMECONST_STEPS * timestep, 1.0),
             solimp=_numbers(*WHEEL_SOLIMP),
             material="caster",
@@ -287,6 +304,8 @@ def _robot_body(
             size=_numbers(r),
             condim="3",
             friction=_numbers(wheel_friction, 0.0, 0.0),
+            contype=ROBOT_CONTYPE,
+            conaffinity=ROBOT_CONAFFINITY,
             solref=_numbers(CONTACT_TIMECONST_STEPS * timestep, 1.0),
             priority="1",
             solimp=_numbers(*WHEEL_SOLIMP),
@@ -400,6 +419,8 @@ def world_mjcf(
         material="floor",
         friction="0 0 0",
         condim="3",
+        contype=FLOOR_CONTYPE,
+        conaffinity=FLOOR_CONAFFINITY,
     )
     # MuJoCo takes the larger of two geoms' friction coefficients: the floor asks for none, so the
     # wheels' own coefficient is the one that counts.
@@ -434,7 +455,7 @@ def _id(mujoco: Any, model: Any, kind: Any, name: str) -> int:
 
 def handles(model: Any, names: Sequence[str]) -> list[RobotHandles]:
     """The :class:`RobotHandles` of the robots ``names`` in a model compiled from :func:`world_mjcf`."""
-    mujoco = _mujoco()
+    mujoco = load_mujoco()
     found = []
     for name in names:
         free = _id(mujoco, model, mujoco.mjtObj.mjOBJ_JOINT, f"{name}_free")
@@ -492,6 +513,18 @@ def read_robot(model: Any, data: Any, handle: RobotHandles, physical: PhysicalPa
     )
 
 
+def set_velocity(
+    model: Any, data: Any, handle: RobotHandles, physical: PhysicalParameters, v: float, omega: float
+) -> None:
+    """Start one robot rolling at ``(v, ω)``: the free joint's velocity along its heading and about
+    the vertical, the wheels' hinge speeds ``T⁻¹ (v, ω)`` (call ``mj_forward`` afterwards)."""
+    theta = read_robot(model, data, handle, physical).theta
+    data.qvel[handle.qvel : handle.qvel + 6] = (v * math.cos(theta), v * math.sin(theta), 0.0, 0.0, 0.0, omega)
+    data.qvel[handle.right_qvel], data.qvel[handle.left_qvel] = wheel_speeds(
+        physical.wheel_radius, physical.half_axle, v, omega
+    )
+
+
 def set_torques(data: Any, handle: RobotHandles, tau_right: float, tau_left: float) -> None:
     """Command the wheel torques (N m) of one robot until the next call; MuJoCo clips them to the
     ``ctrlrange`` of a world built with a torque limit."""
@@ -542,7 +575,7 @@ def reduced_mass_matrix(model: Any, data: Any, handle: RobotHandles, physical: P
     ``mj_forward`` first, so that ``data.qM`` belongs to the current ``qpos`` (the state is not
     changed).
     """
-    mujoco = _mujoco()
+    mujoco = load_mujoco()
     mujoco.mj_forward(model, data)
     full = np.zeros((model.nv, model.nv))
     if hasattr(data, "qM"):  # MuJoCo 3: mj_fullM(m, dst, M)

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure as MplFigure
 
 from leaderfollower.engine.outputs import atomic_write
@@ -39,8 +40,12 @@ def _save(fig: MplFigure, path: Path) -> None:
         fig.clear()
 
 
+READINGS = {"wheels": "wheel coordinates", "body": "body coordinates (the paper's reading)"}
+
+
 def _title(mujoco: Result) -> str:
-    return f"{mujoco.scenario_name}: {mujoco.controller} law, {mujoco.coordinates} coordinates"
+    reading = READINGS.get(mujoco.coordinates, mujoco.coordinates)
+    return f"{mujoco.scenario_name}: {mujoco.controller} law, {reading}"
 
 
 def comparison_figure(mujoco: Result, ideal: Result, path: Path) -> Figure:
@@ -97,7 +102,6 @@ def deviation_figure(mujoco: Result, ideal: Result, path: Path) -> Figure:
 def write_video(run: MujocoRun, path: str | os.PathLike[str], *, size: int = VIDEO_SIZE, progress: bool = True) -> int:
     """Render the run's recorded frames headless (``MUJOCO_GL=egl`` unless set) into an MP4 at
     the run's real-time speed; the file appears complete or not at all. Returns the frame count."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
     from tqdm import tqdm  # noqa: PLC0415
 
     from leaderfollower.robot.mujoco_model import load_mujoco  # noqa: PLC0415
@@ -105,6 +109,11 @@ def write_video(run: MujocoRun, path: str | os.PathLike[str], *, size: int = VID
     mujoco = load_mujoco()
     model = mujoco.MjModel.from_xml_string(run.xml)
     data = mujoco.MjData(model)
+    for name, color in zip(run.names, robot_colors(len(run.names)), strict=True):  # the figures' colours
+        deck = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{name}_deck")
+        if deck >= 0:
+            model.geom_matid[deck] = -1
+            model.geom_rgba[deck] = (*to_rgb(color), 1.0)
     size = int(size) - int(size) % 2
     renderer = mujoco.Renderer(model, size, size)
     camera = mujoco.MjvCamera()
