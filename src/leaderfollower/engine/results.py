@@ -119,7 +119,7 @@ class Result:
             "min_separation": self.min_separation(),
             "robots": robots,
             "solver": dict(self.solver),
-            **({"physics": self.physics} if self.physics is not None else {}),
+            **({"physics": dict(self.physics)} if self.physics is not None else {}),
         }
 
     def min_separation(self) -> dict[str, Any] | None:

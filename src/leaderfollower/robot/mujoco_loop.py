@@ -65,8 +65,6 @@ def physics_scenario(scenario: Scenario) -> Scenario:
                 f"{robot_path(i, robot.name)}.physical",
                 "missing: a MuJoCo robot is built from its physical parameters (docs/mujoco.md)",
             )
-        if robot.params != robot.physical.model_params():
-            raise ScenarioError(f"{robot_path(i, robot.name)}.params", "expected them derived from physical")
     loop = scenario.robot_loop
     if loop is None:
         return replace(scenario, robot_loop=RobotLoop(rate_hz=DEFAULT_RATE_HZ))
@@ -135,11 +133,10 @@ def run_mujoco(
     first_slip = np.full(n, np.nan)
     frame_times, frames = [], []
 
-    # The reference vehicle: v_r, ω_r (and rates) at every substep's start and middle, RK4 in between.
-    grid = np.arange(2 * samples * substeps + 1) * (timestep / 2.0)
-    signals = evaluate_signals(signal_bank(scenario.reference, scenario.excitation.p), grid)
-    v_ref, w_ref = signals[:, 0, 0], signals[:, 1, 0]
-    v_ref_dot, w_ref_dot = signals[:, 0, 1], signals[:, 1, 1]
+    # The reference vehicle: v_r, ω_r (and rates) at every substep's start and middle of the coming
+    # period (evaluated one period at a time: bounded memory), RK4 in between.
+    bank = signal_bank(scenario.reference, scenario.excitation.p)
+    offsets = np.arange(2 * substeps + 1) * (timestep / 2.0)
     reference = np.array(scenario.reference.start, dtype=float)
     headings = np.array([robot.initial.theta for robot in robots], dtype=float)
     order = [int(i) for i in scenario.tree.order]
@@ -150,7 +147,8 @@ def run_mujoco(
     last = samples
     for k in range(samples + 1):
         t = k * period
-        g = 2 * k * substeps  # this sample's index in the grid
+        signals = evaluate_signals(bank, t + offsets)
+        v_ref, w_ref, v_ref_dot, w_ref_dot = signals[:, 0, 0], signals[:, 1, 0], signals[:, 0, 1], signals[:, 1, 1]
         readings = []
         for i, (handle, physical) in enumerate(zip(handles, physicals, strict=True)):
             reading = mujoco_model.read_robot(model, data, handle, physical)
@@ -177,7 +175,7 @@ def run_mujoco(
             own = RobotState(reading.x, reading.y, headings[i], v, omega)
             if parents[i] < 0:
                 leader = LeaderMessage(
-                    t, reference[0], reference[1], reference[2], v_ref[g], w_ref[g], v_ref_dot[g], w_ref_dot[g]
+                    t, reference[0], reference[1], reference[2], v_ref[0], w_ref[0], v_ref_dot[0], w_ref_dot[0]
                 )
             else:
                 leader = messages[parents[i]]
@@ -206,7 +204,7 @@ def run_mujoco(
             mujoco_model.set_torques(data, handle, tau_right, tau_left)
         for s in range(substeps):
             mujoco.mj_step(model, data)
-            reference = _rk4_reference(reference, timestep, v_ref, w_ref, g + 2 * s)
+            reference = _rk4_reference(reference, timestep, v_ref, w_ref, 2 * s)
         if progress is not None and k % 100 == 0:
             progress(t)
     wall = time.perf_counter() - started
