@@ -9,6 +9,8 @@ import pytest
 from plain_model import PlainFleet
 
 from leaderfollower import load_scenario
+from leaderfollower.core.closedloop import SIGNAL_COLUMNS, fleet_rhs
+from leaderfollower.engine.fleet import fleet_arrays
 from leaderfollower.scenario.bundled import bundled_scenario
 from leaderfollower.scenario.types import (
     ExpressionReference,
@@ -35,6 +37,14 @@ def vanishing_by_hand(t: float) -> tuple[float, float, float, float]:
 
 def p_by_hand(t: float) -> tuple[float, float]:
     return 20 * np.sin(0.5 * t), 10 * np.cos(0.5 * t)
+
+
+def compiled(scenario: Scenario, t: float, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``ẏ`` and the signal table of the package's compiled vector field at ``(t, y)``."""
+    dy = np.empty_like(y)
+    signals = np.empty((len(scenario.robots), SIGNAL_COLUMNS))
+    fleet_rhs(t, y, fleet_arrays(scenario), dy, signals)
+    return dy, signals
 
 
 def plain_fleet(scenario: Scenario, reference=pe_by_hand, excitation=p_by_hand) -> PlainFleet:

@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import p_by_hand, pe_by_hand, plain_fleet, random_tree_scenario, vanishing_by_hand
+from conftest import compiled, p_by_hand, pe_by_hand, plain_fleet, random_tree_scenario, vanishing_by_hand
 from plain_model import plain_signals, plain_vector_field
 
 from leaderfollower.core.closedloop import (
@@ -37,14 +37,6 @@ def random_states(scenario, rng, count):
         if layout.has("rho"):
             blocks[:, layout.fields.index("rho")] = rng.uniform(0.0, 1.5, blocks.shape[0])
         yield rng.uniform(0.0, 30.0), y
-
-
-def compiled(scenario, t, y):
-    fleet = fleet_arrays(scenario)
-    dy = np.empty_like(y)
-    signals = np.empty((len(scenario.robots), SIGNAL_COLUMNS))
-    fleet_rhs(t, y, fleet, dy, signals)
-    return dy, signals
 
 
 @pytest.mark.parametrize("rho_mode", RHO_MODES)

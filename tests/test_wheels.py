@@ -7,13 +7,13 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import p_by_hand, pe_by_hand, plain_fleet, random_tree_scenario
+from conftest import compiled, p_by_hand, pe_by_hand, plain_fleet, random_tree_scenario
 from plain_model import plain_signals, plain_vector_field
 
 from leaderfollower import simulate
-from leaderfollower.core.closedloop import ETA_STAR, ETA_TILDE, SIGNAL_COLUMNS, TAU, U, fleet_rhs
+from leaderfollower.core.closedloop import ETA_STAR, ETA_TILDE, TAU, U
 from leaderfollower.core.physical import PhysicalParameters, model_parameters, velocity_map
-from leaderfollower.engine.fleet import fleet_arrays, initial_state, state_layout
+from leaderfollower.engine.fleet import initial_state, state_layout
 from leaderfollower.errors import ScenarioError
 from leaderfollower.robot.controller import FormationController, LeaderMessage, RobotState
 from leaderfollower.scenario.toml import scenario_from_dict
@@ -49,14 +49,6 @@ def wheel_scenario(controller: str, seed: int = 3):
         )
         robots.append(dataclasses.replace(robot, physical=physical, params=None, B=((1.0, 0.0), (0.0, 1.0))))
     return dataclasses.replace(base, robots=tuple(robots), model=ModelSettings("wheels"))
-
-
-def compiled(scenario, t, y):
-    fleet = fleet_arrays(scenario)
-    dy = np.empty_like(y)
-    signals = np.empty((len(scenario.robots), SIGNAL_COLUMNS))
-    fleet_rhs(t, y, fleet, dy, signals)
-    return dy, signals
 
 
 def random_states(scenario, rng, count):

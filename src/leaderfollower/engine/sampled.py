@@ -518,20 +518,31 @@ def robot_loop_meta(scenario: Scenario) -> dict:
     }
 
 
-def sampled_result(scenario: Scenario, run: SampledRun) -> Result:
-    """The results contract of a sampled run: plant states at the output times, held torques, the
-    controllers' ``ρ`` and ``Θ̂`` in effect, ``e`` from the true poses, ``η̃ = η - η*_k``."""
-    states, held = run.states, run.held
+def plant_result(
+    scenario: Scenario,
+    times: np.ndarray,
+    states: np.ndarray,
+    held: np.ndarray,
+    *,
+    status: str,
+    message: str,
+    solver: dict,
+    physics: dict | None = None,
+) -> Result:
+    """The results contract of a sampled-data run: plant states ``(x, y, θ, v, ω)`` per robot after
+    the reference's pose (S, 3 + 5 N) at the output times, the controllers' ``held`` values in
+    effect (S, N, HELD_COLUMNS: τ, ``ρ_k``, ``Θ̂_k``, ``v*_k, ω*_k``); ``e`` from the true poses,
+    ``η̃ = η - η*_k``. Shared by this loop and the MuJoCo loop (robot.mujoco_loop)."""
     n = len(scenario.robots)
     blocks = states[:, REFERENCE_SIZE:].reshape(states.shape[0], n, PLANT_STRIDE)
-    velocities = evaluate_signals(signal_bank(scenario.reference, scenario.excitation.p), run.times)
+    velocities = evaluate_signals(signal_bank(scenario.reference, scenario.excitation.p), times)
     reference = np.column_stack([states[:, :REFERENCE_SIZE], velocities[:, 0, 0], velocities[:, 1, 0]])
-    controller = CONTROLLER_CODES[scenario.controller]
+    adaptive = CONTROLLER_CODES[scenario.controller] == ADAPTIVE
     return Result(
         scenario_name=scenario.name,
         controller=scenario.controller,
         coordinates=scenario.model.coordinates,
-        t=run.times,
+        t=times,
         names=np.array(scenario.names, dtype=str),
         leaders=np.array([robot.leader for robot in scenario.robots], dtype=str),
         x=blocks[:, :, 0].copy(),
@@ -543,9 +554,25 @@ def sampled_result(scenario: Scenario, run: SampledRun) -> Result:
         e=true_errors(states, scenario.tree.parents, np.array([r.offset for r in scenario.robots], dtype=float)),
         eta_tilde=blocks[:, :, 3:5] - held[:, :, 6:8],
         tau=held[:, :, 0:2].copy(),
-        theta_hat=held[:, :, 3:6].copy() if controller == ADAPTIVE else np.full((run.times.size, n, 3), np.nan),
+        theta_hat=held[:, :, 3:6].copy() if adaptive else np.full((times.size, n, 3), np.nan),
         reference=reference,
         params=np.array([robot.params.as_array() for robot in scenario.robots], dtype=float),
+        status=status,
+        message=message,
+        solver=solver,
+        settle_tolerance=scenario.output.settle_tolerance,
+        robot_loop=robot_loop_meta(scenario),
+        physics=physics,
+    )
+
+
+def sampled_result(scenario: Scenario, run: SampledRun) -> Result:
+    """The results contract of a run of this loop (:func:`plant_result`)."""
+    return plant_result(
+        scenario,
+        run.times,
+        run.states,
+        run.held,
         status="finished" if run.status == FINISHED else "diverged",
         message=failure_message(scenario, run),
         solver={
@@ -556,7 +583,6 @@ def sampled_result(scenario: Scenario, run: SampledRun) -> Result:
             "samples": int(run.samples),
             "wall_s": float(run.wall_s),
         },
-        robot_loop=robot_loop_meta(scenario),
     )
 
 

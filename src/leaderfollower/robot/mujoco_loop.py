@@ -28,9 +28,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from leaderfollower.core.layout import ADAPTIVE, CONTROLLER_CODES, REFERENCE_SIZE
+from leaderfollower.core.layout import REFERENCE_SIZE
 from leaderfollower.engine.results import Result
-from leaderfollower.engine.sampled import PLANT_STRIDE, robot_loop_meta, true_errors
+from leaderfollower.engine.sampled import PLANT_STRIDE, plant_result
 from leaderfollower.errors import ScenarioError
 from leaderfollower.robot import mujoco_model
 from leaderfollower.robot.controller import FormationController, LeaderMessage, RobotState
@@ -271,44 +271,15 @@ def _result(
     wall: float,
     samples: int,
 ) -> Result:
-    n = len(scenario.robots)
-    blocks = states[:, REFERENCE_SIZE:].reshape(states.shape[0], n, PLANT_STRIDE)
-    velocities = evaluate_signals(signal_bank(scenario.reference, scenario.excitation.p), times)
-    reference = np.column_stack([states[:, :REFERENCE_SIZE], velocities[:, 0, 0], velocities[:, 1, 0]])
-    adaptive = CONTROLLER_CODES[scenario.controller] == ADAPTIVE
-    return Result(
-        scenario_name=scenario.name,
-        controller=scenario.controller,
-        coordinates=scenario.model.coordinates,
-        t=times,
-        names=np.array(scenario.names, dtype=str),
-        leaders=np.array([robot.leader for robot in scenario.robots], dtype=str),
-        x=blocks[:, :, 0].copy(),
-        y=blocks[:, :, 1].copy(),
-        theta=blocks[:, :, 2].copy(),
-        v=blocks[:, :, 3].copy(),
-        omega=blocks[:, :, 4].copy(),
-        rho=held[:, :, 2].copy(),
-        e=true_errors(states, scenario.tree.parents, np.array([r.offset for r in scenario.robots], dtype=float)),
-        eta_tilde=blocks[:, :, 3:5] - held[:, :, 6:8],
-        tau=held[:, :, 0:2].copy(),
-        theta_hat=held[:, :, 3:6].copy() if adaptive else np.full((times.size, n, 3), np.nan),
-        reference=reference,
-        params=np.array([robot.params.as_array() for robot in scenario.robots], dtype=float),
-        status=status,
-        message=message,
-        solver={
-            "engine": "mujoco",
-            "method": f"MuJoCo {physics['version']}, time step {physics['timestep']:g} s",
-            "rtol": scenario.solver.rtol,
-            "atol": scenario.solver.atol,
-            "samples": int(samples),
-            "wall_s": float(wall),
-        },
-        settle_tolerance=scenario.output.settle_tolerance,
-        robot_loop=robot_loop_meta(scenario),
-        physics=physics,
-    )
+    solver = {
+        "engine": "mujoco",
+        "method": f"MuJoCo {physics['version']}, time step {physics['timestep']:g} s",
+        "rtol": scenario.solver.rtol,
+        "atol": scenario.solver.atol,
+        "samples": int(samples),
+        "wall_s": float(wall),
+    }
+    return plant_result(scenario, times, states, held, status=status, message=message, solver=solver, physics=physics)
 
 
 def deviation(mujoco: Result, ideal: Result) -> np.ndarray:
