@@ -300,6 +300,16 @@ def test_the_result_file_records_the_robot_loop(paper, tmp_path):
     np.testing.assert_array_equal(loaded.tau, result.tau)
 
 
+def test_a_sampled_run_settles_with_the_scenarios_tolerance(paper):
+    """[output] settle_tolerance reaches the sampled loop's result (it once fell back to 1e-3)."""
+    base = with_loop(paper("paper-pe-dynamic"), duration=20.0, rate_hz=100.0)
+    loose = dataclasses.replace(base, output=dataclasses.replace(base.output, settle_tolerance=0.25))
+    strict, relaxed = lf.simulate(base).summary(), lf.simulate(loose).summary()
+    assert relaxed["settle_tolerance"] == 0.25 and strict["settle_tolerance"] == base.output.settle_tolerance
+    for tight, wide in zip(strict["robots"], relaxed["robots"], strict=True):
+        assert wide["settle_time"] < tight["settle_time"]
+
+
 def _rates(scenario: lf.Scenario, rates: dict[str, float]) -> lf.Scenario:
     robots = tuple(dataclasses.replace(r, rate_hz=rates.get(r.name)) for r in scenario.robots)
     return dataclasses.replace(scenario, robots=robots)
