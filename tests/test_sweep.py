@@ -274,10 +274,10 @@ def wait_for_parts(out: Path, count: int, process: subprocess.Popen, timeout: fl
     raise AssertionError(f"fewer than {count} parts after {timeout} s")
 
 
-def long_sweep(folder: Path) -> Path:
-    """24 chunks of one adaptive run each: long enough to kill something in the middle."""
+def long_sweep(folder: Path, runs: int = 12) -> Path:
+    """2 × runs chunks of one adaptive run each: long enough to kill something in the middle."""
     return sweep_file(
-        folder, runs=12, axes='"defaults.gains.kd" = [10.0, 20.0]\n', controller="adaptive", duration=20.0
+        folder, runs=runs, axes='"defaults.gains.kd" = [10.0, 20.0]\n', controller="adaptive", duration=20.0
     )
 
 
@@ -317,7 +317,9 @@ def test_a_killed_client_resumes_to_the_dataset_of_an_uninterrupted_sweep(tmp_pa
 
 
 def test_ctrl_c_keeps_the_finished_chunks_and_resume_completes_them(tmp_path):
-    path = long_sweep(tmp_path)
+    # 72 chunks: the 70 left after the second part outlast any pause of this process on a loaded
+    # machine (with 24, a CI run once saw the sweep end before the Ctrl-C reached it)
+    path = long_sweep(tmp_path, runs=36)
     sweep = load_sweep(path)
     out = tmp_path / "out"
     process = start_sweep(path, out, "--workers", "1")
