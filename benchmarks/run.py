@@ -370,7 +370,7 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
                                   solver.divergence_bound, solver.max_steps, states)  # fmt: skip
         steps[run] = result[5], result[6]
 
-    chunks = batches(runs, cores, "ensemble")
+    chunks = list(batches(runs, cores, "ensemble"))  # a generator: consumed by each pass
     lanes = {}
 
     def lanes_batch(batch: range) -> None:

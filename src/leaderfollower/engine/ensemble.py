@@ -34,7 +34,9 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, uint64
+from llvmlite import ir
+from numba import njit, types, uint64
+from numba.extending import intrinsic
 
 from leaderfollower.core.closedloop import FleetArrays
 from leaderfollower.core.layout import (
@@ -94,6 +96,23 @@ from leaderfollower.signals.expressions import (
     OP_TIME,
 )
 from leaderfollower.signals.reference import SIGNAL_OMEGA, SIGNAL_P, SIGNAL_V
+
+
+@intrinsic
+def fma(typingctx, a, b, c):
+    """``a * b + c`` rounded once (LLVM's ``llvm.fma.f64``, which vectorises to ``vfmadd``): the
+    fused multiply-add of OpenBLAS's kernels, which Numba does not expose (no ``math.fma``)."""
+    if not all(isinstance(arg, types.Float) for arg in (a, b, c)):
+        return None
+    signature = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, sig, args):
+        double = ir.DoubleType()
+        function = builder.module.declare_intrinsic("llvm.fma", [double], ir.FunctionType(double, [double] * 3))
+        return builder.call(function, args)
+
+    return signature, codegen
+
 
 LANES = 16
 """Runs integrated side by side by one thread (a compile-time constant of the kernels)."""
@@ -499,8 +518,10 @@ class Workspace(NamedTuple):
     mask: np.ndarray  # (LANES,) 1.0 where the attempt was accepted
     sum5: np.ndarray  # (LANES,) and the rest: per-lane sums of the error norm
     sum3: np.ndarray
-    err5: np.ndarray
+    err5: np.ndarray  # (n rows) the scaled error estimates
     err3: np.ndarray
+    dot_acc: np.ndarray  # (48 rows) the accumulators of _ddot_lanes
+    column: np.ndarray  # (n,) one lane's vector, for _start_lane
     acc: np.ndarray  # (N * OUTCOMES, LANES) outcome accumulators
     lane_float: np.ndarray  # (8, LANES): see LF_*
     lane_int: np.ndarray  # (8, LANES): see LI_*
@@ -552,12 +573,13 @@ def _start_lane(fleet, w, k, run, y0s, t0, t_end, rtol, atol) -> None:
         li[LI_BAD, k] = bad
         return
     interval = abs(t_end - t0)
-    d0 = d1 = 0.0
+    column = w.column  # the norms as dop853._rms forms them: ddot, in OpenBLAS's order
     for j in range(n):
-        scale = atol + abs(y[j * LANES + k]) * rtol
-        d0 += (y[j * LANES + k] / scale) ** 2
-        d1 += (f[j * LANES + k] / scale) ** 2
-    d0, d1 = np.sqrt(d0) / n**0.5, np.sqrt(d1) / n**0.5
+        column[j] = y[j * LANES + k] / (atol + abs(y[j * LANES + k]) * rtol)
+    d0 = np.sqrt(_ddot(column)) / n**0.5
+    for j in range(n):
+        column[j] = f[j * LANES + k] / (atol + abs(y[j * LANES + k]) * rtol)
+    d1 = np.sqrt(_ddot(column)) / n**0.5
     h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
     h0 = min(h0, interval)
     for j in range(n):
@@ -565,11 +587,9 @@ def _start_lane(fleet, w, k, run, y0s, t0, t_end, rtol, atol) -> None:
     w.t_eval[k] = t0 + h0
     lanes_rhs(fleet, w.t_eval, y_stage, 0, stages, n, w.sig, w.scr, w.stack, k, k + 1)
     li[LI_NFEV, k] = 2
-    d2 = 0.0
     for j in range(n):
-        scale = atol + abs(y[j * LANES + k]) * rtol
-        d2 += ((stages[(n + j) * LANES + k] - f[j * LANES + k]) / scale) ** 2
-    d2 = np.sqrt(d2) / n**0.5 / h0
+        column[j] = (stages[(n + j) * LANES + k] - f[j * LANES + k]) / (atol + abs(y[j * LANES + k]) * rtol)
+    d2 = np.sqrt(_ddot(column)) / n**0.5 / h0
     if d1 <= 1e-15 and d2 <= 1e-15:
         h1 = max(1e-6, h0 * 1e-3)
     else:
@@ -613,18 +633,139 @@ def _retire_lane(w, k, out_int, out_float, out_robot) -> None:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _combine(stages, n, count, weights, y, h, out, active) -> None:
-    """``out = y + h * (stages[:count].T @ weights[:count])`` per lane, summed in stage order."""
+def _gemv_lanes(stages, n, count, weights, out, active) -> None:
+    """``out = stages[:count].T @ weights[:count]`` per lane, bit for bit as OpenBLAS's ``dgemv``.
+
+    ``np.dot(K[:s].T, a)`` (SciPy's DOP853, and dop853.integrate through engine._blas) is
+    ``dgemv('n')`` on the (n, s) column-major transpose. SciPy's OpenBLAS on this machine
+    (SkylakeX, kernel/x86_64/dgemv_n_4.c) sums the first ``n - n % 4`` components by blocks of
+    4 columns, ``fma(a3, x3, fma(a2, x2, fma(a0, x0, a1 x1)))`` (fma: one rounding), then a block
+    of 2, ``fma(a0, x0, a1 x1)``, and one of 1, ``a0 x0``, each block added to the component;
+    the last ``n % 4`` components are one fused chain over the columns, ``t = fma(a_c, x_c, t)``.
+    Found by comparing candidate orders with engine._blas bit for bit; tests/test_ensemble.py
+    checks the result against engine._blas for n = 4 ... 69 and 1 ... 16 columns (below 4 rows
+    OpenBLAS takes another path, which no fleet has: n >= 7). Every zero weight is kept, so the
+    results are the same to the last bit.
+    """
+    rows4 = n - (n & 3)
     for j in range(n):
         o = _row(j)
         for k in range(uint64(active)):
             out[o + k] = 0.0
-        for s in range(count):
-            a = weights[s]
-            if a != 0.0:
-                o_s = _row(s * n + j)
+        if j < rows4:
+            c = 0
+            while c + 4 <= count:
+                w0, w1, w2, w3 = weights[c], weights[c + 1], weights[c + 2], weights[c + 3]
+                o0, o1, o2, o3 = _row(c * n + j), _row((c + 1) * n + j), _row((c + 2) * n + j), _row((c + 3) * n + j)
                 for k in range(uint64(active)):
-                    out[o + k] += a * stages[o_s + k]
+                    block = fma(stages[o0 + k], w0, stages[o1 + k] * w1)
+                    block = fma(stages[o2 + k], w2, block)
+                    out[o + k] = out[o + k] + fma(stages[o3 + k], w3, block)
+                c += 4
+            if count - c >= 2:
+                w0, w1 = weights[c], weights[c + 1]
+                o0, o1 = _row(c * n + j), _row((c + 1) * n + j)
+                for k in range(uint64(active)):
+                    out[o + k] = out[o + k] + fma(stages[o0 + k], w0, stages[o1 + k] * w1)
+                c += 2
+            if count - c >= 1:
+                w0, o0 = weights[c], _row(c * n + j)
+                for k in range(uint64(active)):
+                    out[o + k] = out[o + k] + stages[o0 + k] * w0
+        else:
+            for c in range(count):
+                w0, o0 = weights[c], _row(c * n + j)
+                for k in range(uint64(active)):
+                    out[o + k] = fma(stages[o0 + k], w0, out[o + k])
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _ddot_lanes(x, n, out, active, acc) -> None:
+    """``out[k] = x[:, k] @ x[:, k]`` per lane, bit for bit as OpenBLAS's ``ddot`` on SkylakeX.
+
+    kernel/x86_64/ddot.c with its SkylakeX micro-kernel: the first ``n & -16`` elements go
+    into fused accumulators, 32 (four 8-wide vectors) per pass while 32 remain, folded to 16
+    (four 4-wide), which take 16 per pass; then the 16 are reduced, ``v_l = ((a_0l + a_1l) +
+    a_2l) + a_3l`` and ``(v_0 + v_2) + (v_1 + v_3)``, and the remaining elements are a fused
+    chain. ``acc`` is a flat (48, LANES) workspace.
+    """
+    n1 = n & -16
+    n32 = n1 & -32
+    for r in range(48):
+        o = _row(r)
+        for k in range(uint64(active)):
+            acc[o + k] = 0.0
+    i = 0
+    while i < n32:
+        for r in range(32):
+            o_a, o_x = _row(r), _row(i + r)
+            for k in range(uint64(active)):
+                acc[o_a + k] = fma(x[o_x + k], x[o_x + k], acc[o_a + k])
+        i += 32
+    for q in range(4):
+        for lane in range(4):
+            o_n, o_lo, o_hi = _row(32 + 4 * q + lane), _row(8 * q + lane), _row(8 * q + lane + 4)
+            for k in range(uint64(active)):
+                acc[o_n + k] = acc[o_lo + k] + acc[o_hi + k]
+    while i < n1:
+        for r in range(16):
+            o_a, o_x = _row(32 + r), _row(i + r)
+            for k in range(uint64(active)):
+                acc[o_a + k] = fma(x[o_x + k], x[o_x + k], acc[o_a + k])
+        i += 16
+    for k in range(uint64(active)):
+        out[k] = 0.0
+    if n1 > 0:
+        o0, o1, o2, o3 = _row(32), _row(33), _row(34), _row(35)  # a_0l of l = 0..3; a_ql is 4 q rows on
+        d1, d2, d3 = _row(4), _row(8), _row(12)
+        for k in range(uint64(active)):
+            v0 = ((acc[o0 + k] + acc[o0 + d1 + k]) + acc[o0 + d2 + k]) + acc[o0 + d3 + k]
+            v1 = ((acc[o1 + k] + acc[o1 + d1 + k]) + acc[o1 + d2 + k]) + acc[o1 + d3 + k]
+            v2 = ((acc[o2 + k] + acc[o2 + d1 + k]) + acc[o2 + d2 + k]) + acc[o2 + d3 + k]
+            v3 = ((acc[o3 + k] + acc[o3 + d1 + k]) + acc[o3 + d2 + k]) + acc[o3 + d3 + k]
+            out[k] = (v0 + v2) + (v1 + v3)
+    for j in range(n1, n):
+        o = _row(j)
+        for k in range(uint64(active)):
+            out[k] = fma(x[o + k], x[o + k], out[k])
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _ddot(x: np.ndarray) -> float:
+    """``x @ x`` of one vector, bit for bit as OpenBLAS's ``ddot`` (the order of :func:`_ddot_lanes`)."""
+    n = x.size
+    n1 = n & -16
+    n32 = n1 & -32
+    acc = np.zeros(48)
+    i = 0
+    while i < n32:
+        for r in range(32):
+            acc[r] = fma(x[i + r], x[i + r], acc[r])
+        i += 32
+    for q in range(4):
+        for lane in range(4):
+            acc[32 + 4 * q + lane] = acc[8 * q + lane] + acc[8 * q + lane + 4]
+    while i < n1:
+        for r in range(16):
+            acc[32 + r] = fma(x[i + r], x[i + r], acc[32 + r])
+        i += 16
+    dot = 0.0
+    if n1 > 0:
+        v = np.empty(4)
+        for lane in range(4):
+            v[lane] = ((acc[32 + lane] + acc[36 + lane]) + acc[40 + lane]) + acc[44 + lane]
+        dot = (v[0] + v[2]) + (v[1] + v[3])
+    for j in range(n1, n):
+        dot = fma(x[j], x[j], dot)
+    return dot
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _combine(stages, n, count, weights, y, h, out, active) -> None:
+    """``out = y + np.dot(stages[:count].T, weights[:count]) * h`` per lane, as SciPy forms it."""
+    _gemv_lanes(stages, n, count, weights, out, active)
+    for j in range(n):
+        o = _row(j)
         for k in range(uint64(active)):
             out[o + k] = y[o + k] + out[o + k] * h[k]
 
@@ -641,29 +782,21 @@ def _stages(fleet, w, first, last, n, active) -> None:
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _error_sums(w, n, active, rtol, atol) -> None:
-    """Per lane, the squared norms of SciPy's 5th- and 3rd-order error estimates, scaled."""
+    """Per lane, the squared norms of SciPy's 5th- and 3rd-order error estimates, scaled: the
+    ``np.dot`` of the stages with E5 and E3, divided by the scale, then ``ddot`` of each with
+    itself, in OpenBLAS's orders (as dop853.integrate and SciPy form them)."""
     stages, y, y_new = w.stages, w.y, w.y_new
-    sum5, sum3, err5, err3 = w.sum5, w.sum3, w.err5, w.err3
-    for k in range(uint64(active)):
-        sum5[k] = 0.0
-        sum3[k] = 0.0
+    err5, err3 = w.err5, w.err3
+    _gemv_lanes(stages, n, N_STAGES + 1, E5, err5, active)
+    _gemv_lanes(stages, n, N_STAGES + 1, E3, err3, active)
     for j in range(n):
-        for k in range(uint64(active)):
-            err5[k] = 0.0
-            err3[k] = 0.0
-        for s in range(N_STAGES + 1):
-            o_s = _row(s * n + j)
-            a5, a3 = E5[s], E3[s]
-            for k in range(uint64(active)):
-                err5[k] += a5 * stages[o_s + k]
-                err3[k] += a3 * stages[o_s + k]
         o = _row(j)
         for k in range(uint64(active)):
             scale = atol + max(abs(y[o + k]), abs(y_new[o + k])) * rtol
-            e5 = err5[k] / scale
-            e3 = err3[k] / scale
-            sum5[k] += e5 * e5
-            sum3[k] += e3 * e3
+            err5[o + k] = err5[o + k] / scale
+            err3[o + k] = err3[o + k] / scale
+    _ddot_lanes(err5, n, w.sum5, active, w.dot_acc)
+    _ddot_lanes(err3, n, w.sum3, active, w.dot_acc)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -800,8 +933,10 @@ def integrate_runs(
         mask=np.zeros(LANES),
         sum5=np.zeros(LANES),
         sum3=np.zeros(LANES),
-        err5=np.zeros(LANES),
-        err3=np.zeros(LANES),
+        err5=np.zeros(n * LANES),
+        err3=np.zeros(n * LANES),
+        dot_acc=np.zeros(48 * LANES),
+        column=np.zeros(n),
         acc=np.zeros((n_robots * OUTCOMES, LANES)),
         lane_float=np.zeros((6, LANES)),
         lane_int=np.zeros((8, LANES), dtype=np.int64),
