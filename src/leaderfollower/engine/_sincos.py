@@ -62,3 +62,10 @@ def sincos(x: float) -> tuple[float, float]:
     s = -s if quadrant >= 2.0 else s
     c = -c if (quadrant == 1.0) | (quadrant == 2.0) else c
     return s, c
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def libm_sincos(x: float) -> tuple[float, float]:
+    """``(np.sin(x), np.cos(x))``: libm's, one call each (scalar even inside a vector loop), the
+    values :func:`leaderfollower.core.closedloop.fleet_rhs` uses, to the last bit."""
+    return np.sin(x), np.cos(x)

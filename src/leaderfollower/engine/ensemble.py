@@ -54,7 +54,7 @@ from leaderfollower.core.layout import (
     X,
     Y,
 )
-from leaderfollower.engine._sincos import sincos
+from leaderfollower.engine._sincos import libm_sincos, sincos
 from leaderfollower.engine.dop853 import DIVERGED as DIVERGED
 from leaderfollower.engine.dop853 import (
     E3,
@@ -117,6 +117,16 @@ def fma(typingctx, a, b, c):
 LANES = 16
 """Runs integrated side by side by one thread (a compile-time constant of the kernels)."""
 
+EXACT_TRIG = True
+"""``sin`` and ``cos`` from libm, as :func:`leaderfollower.core.closedloop.fleet_rhs` computes them:
+every lane's vector field is then bit-equal to the scalar engine's, and with the stage sums in
+OpenBLAS's order every run takes dop853.integrate's steps exactly. ``False``: the vectorisable
+polynomial of :mod:`leaderfollower.engine._sincos` (within 2 ulp), faster, but in ill-conditioned
+runs a rounding difference then flips an accept decision (docs/performance.md has both measured).
+A compile-time constant: changing it recompiles the kernels."""
+
+_lane_sincos = libm_sincos if EXACT_TRIG else sincos
+
 RUNNING = -1  # lane status while its run is under way (the others are dop853's codes)
 
 # Every lane array is flat: row r of a (rows, LANES) table holds elements r * LANES ... r * LANES +
@@ -161,7 +171,8 @@ _P, _P_DOT, _V_L, _W_L, _V_L_DOT, _W_L_DOT, _X_L, _Y_L, _TH_L, _X, _Y, _TH, _RHO
     _D_X, _D_Y, _D_TH, _D_V, _D_W, _D_RHO, _D_M1, _D_M2, _D_C,
     _S_V, _S_W, _S_AV, _S_AW, _S_ETH, _S_EX, _S_EY, _S_TAU1, _S_TAU2,
 ) = _rows(18, 18)  # fmt: skip
-SCRATCH_ROWS = 36
+_SIN_T, _COS_T, _SIN_E, _COS_E = _rows(36, 4)
+SCRATCH_ROWS = 40
 # Offsets of the rows of a robot's state block and of a signal block.
 _B_X, _B_Y, _B_TH, _B_V, _B_W, _B_RHO, _B_M1, _B_M2, _B_C = _rows(0, 9)
 _B_RHO_KIN = np.uint64(RHO_KINEMATIC * LANES)
@@ -231,12 +242,12 @@ def _signal_lanes(ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, o
             va, da = _row(2 * sp - 2), _row(2 * sp - 1)
             if op == OP_SIN:
                 for k in range(uint64(lo), uint64(hi)):
-                    s, c = sincos(stack[va + k])
+                    s, c = _lane_sincos(stack[va + k])
                     stack[da + k] = c * stack[da + k]
                     stack[va + k] = s
             elif op == OP_COS:
                 for k in range(uint64(lo), uint64(hi)):
-                    s, c = sincos(stack[va + k])
+                    s, c = _lane_sincos(stack[va + k])
                     stack[da + k] = -s * stack[da + k]
                     stack[va + k] = c
             elif op == OP_NEG:
@@ -338,19 +349,27 @@ def _robot_lanes(controller, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -
             scr[_M1 + k] = y[o_own + _B_M1 + k]
             scr[_M2 + k] = y[o_own + _B_M2 + k]
             scr[_C + k] = y[o_own + _B_C + k]
+    for k in range(uint64(lo), uint64(hi)):  # sin and cos in a loop of their own (libm: scalar calls)
+        theta = scr[_TH + k]
+        sin_t, cos_t = _lane_sincos(theta)
+        scr[_SIN_T + k] = sin_t
+        scr[_COS_T + k] = cos_t
+        sin_e, cos_e = _lane_sincos(scr[_TH_L + k] - theta)
+        scr[_SIN_E + k] = sin_e
+        scr[_COS_E + k] = cos_e
     for k in range(uint64(lo), uint64(hi)):  # the closed loop, on the scratch table alone
         p, p_dot = scr[_P + k], scr[_P_DOT + k]
         v_l, w_l, v_l_dot, w_l_dot = scr[_V_L + k], scr[_W_L + k], scr[_V_L_DOT + k], scr[_W_L_DOT + k]
         theta = scr[_TH + k]
         rho = scr[_RHO + k]
-        sin_t, cos_t = sincos(theta)
+        sin_t, cos_t = scr[_SIN_T + k], scr[_COS_T + k]
         # (5): the leader's offset pose in the follower's frame
         p_x = scr[_X_L + k] - scr[_X + k] - d_x
         p_y = scr[_Y_L + k] - scr[_Y + k] - d_y
         e_th = scr[_TH_L + k] - theta
         e_x = cos_t * p_x + sin_t * p_y
         e_y = -sin_t * p_x + cos_t * p_y
-        sin_e, cos_e = sincos(e_th)
+        sin_e, cos_e = scr[_SIN_E + k], scr[_COS_E + k]
         # φ(e_θ) and φ'(e_θ), the series near 0 (core.control.sinc, sinc_derivative)
         small = abs(e_th) < _SERIES_BELOW
         s2 = e_th * e_th
@@ -481,7 +500,7 @@ def lanes_rhs(fleet: FleetArrays, t, y, y_row: int, dy, dy_row: int, sig, scr, s
     _signal_lanes(ops, consts, start, SIGNAL_P, t, lo, hi, breaks, coeffs, stack, sig, ref + SIG_P, ref + SIG_P + 1)
     o_ref, o_y, o_dy = _row(ref), _row(y_row), _row(dy_row)
     for k in range(uint64(lo), uint64(hi)):  # the reference vehicle (1)
-        sin_r, cos_r = sincos(y[o_y + _B_TH + k])
+        sin_r, cos_r = _lane_sincos(y[o_y + _B_TH + k])
         v_r = sig[o_ref + _G_V + k]
         dy[o_dy + _B_X + k] = v_r * cos_r
         dy[o_dy + _B_Y + k] = v_r * sin_r
