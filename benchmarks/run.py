@@ -366,7 +366,11 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
 
     def scalar(run: int) -> None:
         states = np.empty((times.size, y0s.shape[1]))
-        result = dop853.integrate(fleet, y0s[run], 0.0, times[-1], times, solver.rtol, solver.atol,
+        # a signal workspace per run, as montecarlo gives each: threads sharing fleet.stack race on
+        # it (wrong reference signals now and then, so other steps: measured 88.5 % same steps of
+        # 200 kinematic runs, 2 threads against 1)
+        own = fleet._replace(stack=np.empty_like(fleet.stack))
+        result = dop853.integrate(own, y0s[run], 0.0, times[-1], times, solver.rtol, solver.atol,
                                   solver.divergence_bound, solver.max_steps, states)  # fmt: skip
         steps[run] = result[5], result[6]
 

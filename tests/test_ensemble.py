@@ -13,6 +13,8 @@ from numba import njit
 from leaderfollower.core.closedloop import ACCEL, ETA, SIGNAL_COLUMNS, TAU, E, fleet_rhs, signals_along
 from leaderfollower.core.layout import ADAPTIVE, DYNAMIC, KINEMATIC, THETA, X, Y
 from leaderfollower.engine import dop853, ensemble
+from leaderfollower.engine._blas import combine_rows, dot_self
+from leaderfollower.engine.dop853 import E3, E5, A, B
 from leaderfollower.engine.fleet import fleet_arrays, initial_state, state_layout
 from leaderfollower.engine.results import _outcome
 from leaderfollower.scenario.types import MonteCarlo, Output, SetpointReference, VanishingReference
@@ -92,8 +94,9 @@ REFERENCES = {
 @pytest.mark.parametrize("controller", ["kinematic", "dynamic", "adaptive"])
 @pytest.mark.parametrize("reference", ["expression", "vanishing", "setpoint", "table"])
 def test_lanes_vector_field_agrees_with_fleet_rhs(controller, reference, paper):
-    """Every lane of the branch-free vector field equals fleet_rhs at its own state and time, to
-    rounding, including e_θ inside sinc's series range, |e| = 0 and the dead zone of F (12)."""
+    """Every lane of the branch-free vector field equals fleet_rhs at its own state and time (to
+    the last bit with libm's sin and cos, else to rounding), including e_θ inside sinc's series
+    range, |e| = 0 and the dead zone of F (12)."""
     if reference == "table":
         scenario = dataclasses.replace(paper("recorded-reference"), controller=controller)
     else:
@@ -114,6 +117,8 @@ def test_lanes_vector_field_agrees_with_fleet_rhs(controller, reference, paper):
     for k in range(L):
         expected = np.empty(y0.size)
         fleet_rhs(times[k], states[k], fleet, expected, expected_signals)
+        if ensemble.EXACT_TRIG:  # libm's sin and cos, the same operations in the same order
+            np.testing.assert_array_equal(dy[k], expected)
         np.testing.assert_allclose(dy[k], expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
         rows = sig[:-1, :, k]
         scale = np.abs(expected_signals).max()
@@ -133,18 +138,22 @@ CASES = {
 }
 
 
-# Share of runs with the scalar engine's step counts, by case. The adaptive loop from random
-# headings is ill-conditioned (torques of 1e3-1e5 N m, estimates oscillating at hundreds of rad/s,
-# up to 1e5 steps in 3 s): a rounding difference (stage sums in another order than BLAS's, sin and
-# cos within 2 ulp instead of 0.5) flips an accept decision in a third of the runs, whose steps then
-# differ by a few in thousands. See docs/performance.md.
-SAME_STEPS = {"kinematic": 0.99, "dynamic": 0.99, "adaptive": 0.6, "random-tree": 0.8}
+# Share of runs with the scalar engine's step counts, by case: all of them, since the lanes' vector
+# field is bit-equal to fleet_rhs (libm's sin and cos) and their stage sums and error norms are
+# OpenBLAS's dgemv and ddot to the last bit. With the polynomial sin/cos (EXACT_TRIG = False) a
+# rounding difference flips an accept decision in the ill-conditioned adaptive runs (torques of
+# 1e3-1e5 N m, estimates oscillating at hundreds of rad/s, up to 1e5 steps in 3 s): measured 14 and
+# 16 runs of 20. See docs/performance.md.
+SAME_STEPS = {"kinematic": 1.0, "dynamic": 1.0, "adaptive": 1.0, "random-tree": 1.0}
+if not ensemble.EXACT_TRIG:
+    SAME_STEPS.update(adaptive=0.6, **{"random-tree": 0.7})
 
 
 @pytest.mark.parametrize("case", list(CASES))
 def test_ensemble_takes_the_scalar_engines_steps_and_gives_its_outcomes(case, paper):
-    """20 runs in LANES lanes (refill and compaction): the steps of dop853.integrate run by run, and
-    outcomes within 1e-6 relative of results' reduction of its samples."""
+    """20 runs in LANES lanes (refill and compaction): the accepted and rejected steps of
+    dop853.integrate run by run, and outcomes within 1e-6 relative of results' reduction of its
+    samples."""
     scenario = CASES[case](paper)
     runs = 20
     y0s = _initial_states(scenario, runs)
@@ -170,6 +179,46 @@ def test_ensemble_takes_the_scalar_engines_steps_and_gives_its_outcomes(case, pa
             assert abs(done.accepted[r] - status[5]) <= 2e-3 * status[5]
             np.testing.assert_allclose(done.peak_tau[r], peak, rtol=1e-3)
             np.testing.assert_allclose(done.final_theta_tilde[r], theta_tilde, rtol=1e-3)
+
+
+def _blas_reference(rows, count, weights):
+    out = np.empty(rows.shape[1])
+    _blas_combine(np.ascontiguousarray(rows), count, np.ascontiguousarray(weights), out)
+    return out
+
+
+@njit
+def _blas_combine(rows, count, weights, out):
+    combine_rows(rows, count, weights, out)
+
+
+@njit
+def _blas_dot(x):
+    return dot_self(x)
+
+
+def test_lane_sums_are_openblas_dgemv_and_ddot_to_the_last_bit():
+    """The lanes' stage sums and error norms equal engine._blas's (SciPy's OpenBLAS, as np.dot
+    calls it) bit for bit, for every state size of 4 ... 69 components, 1 ... 16 stages, DOP853's
+    weights and random ones, values over 6 orders of magnitude."""
+    rng = np.random.default_rng(0)
+    weights = [(s, A[s]) for s in range(1, 16)] + [(12, B), (13, E5), (13, E3)]
+    for n in range(4, 70):
+        cases = weights + [(count, rng.normal(size=16)) for count in range(1, 17)]
+        stages = rng.normal(size=(16, L, n)) * 10.0 ** rng.uniform(-3, 3, size=(16, L, 1))
+        flat = np.ascontiguousarray(stages.transpose(0, 2, 1)).ravel()  # row s * n + j, then lanes
+        for count, w in cases:
+            w = np.ascontiguousarray(w, dtype=float)
+            out = np.zeros(n * L)
+            ensemble._gemv_lanes(flat, n, count, w, out, L)
+            expected = np.stack([_blas_reference(stages[:count, k, :], count, w) for k in range(L)], axis=1)
+            np.testing.assert_array_equal(out.reshape(n, L), expected)
+        x = rng.normal(size=(n, L)) * 10.0 ** rng.uniform(-3, 3, size=(n, 1))
+        out = np.zeros(L)
+        ensemble._ddot_lanes(np.ascontiguousarray(x).ravel(), n, out, L, np.zeros(48 * L))
+        expected = np.array([_blas_dot(np.ascontiguousarray(x[:, k])) for k in range(L)])
+        np.testing.assert_array_equal(out, expected)
+        np.testing.assert_array_equal([ensemble._ddot(np.ascontiguousarray(x[:, k])) for k in range(L)], expected)
 
 
 def test_outcomes_are_results_reduction_of_the_same_samples_at_any_tolerance(paper):
@@ -218,9 +267,9 @@ def test_montecarlo_rows_of_both_engines_agree(paper):
     for a, b in zip(fast.rows, exact.rows, strict=True):
         assert (a["run"], a["status"], a["message"]) == (b["run"], b["status"], b["message"])
         for column in fast.columns[2:-1]:
-            # the adaptive loop's peak torques and estimates: to 1e-3 where a rounding difference
-            # changed a step (see SAME_STEPS); everything else to 1e-6
-            loose = column.endswith(("peak_tau", "final_theta_tilde", "settle_time"))
+            # with the polynomial sin/cos, the adaptive loop's peak torques and estimates only to
+            # 1e-3 where a rounding difference changed a step (see SAME_STEPS)
+            loose = not ensemble.EXACT_TRIG and column.endswith(("peak_tau", "final_theta_tilde", "settle_time"))
             assert a[column] == pytest.approx(b[column], rel=1e-3 if loose else 1e-6, nan_ok=True), column
     with pytest.raises(ValueError, match="unknown engine"):
         montecarlo(scenario, engine="fast")
