@@ -8,16 +8,19 @@ vector field computes all lanes at once and LLVM turns the lane loop into vector
 - **Each lane is its own DOP853.** All lanes compute the 12 stages of an *attempt* in lockstep;
   then every lane applies SciPy's error norm, accept/reject and step-size rule on its own (the
   rules of :mod:`leaderfollower.engine.dop853`), from its own initial step. Lanes are in lockstep
-  in attempts, not in time: no run takes a step it would not take alone. The stage sums run in
-  a fixed order instead of BLAS's, so a run agrees with the scalar engine to rounding; in rare
-  runs a rounding difference flips one accept decision near the tolerance.
+  in attempts, not in time: no run takes a step it would not take alone. The stage sums and
+  error norms are those of OpenBLAS's ``dgemv`` and ``ddot`` to the last bit (:func:`_gemv_lanes`,
+  :func:`_ddot_lanes`: their summation order, with fused multiply-adds), and the vector field is
+  bit-equal to ``fleet_rhs`` (``EXACT_TRIG``), so every run takes exactly the accepted and
+  rejected steps of dop853.integrate.
 - **Refill and compaction.** A finished lane takes the next run of the batch; when none is left,
   the last active lane moves into the gap, so the active lanes are always ``0 .. active-1`` and
   no lane computes while masked.
 - **Branch-free vector field.** The paper's closed loop (:mod:`leaderfollower.core.closedloop`)
   written per lane: the series of ``sinc`` (10) near 0, the dead zone of ``F`` (12) and
-  ``|e| = 0`` in ``d|e|/dt`` are selects between two finite values, and ``sin``/``cos`` are
-  :func:`leaderfollower.engine._sincos.sincos`, so the loop body has no calls and no branches.
+  ``|e| = 0`` in ``d|e|/dt`` are selects between two finite values. ``sin``/``cos`` are libm's,
+  in a loop of their own, so the main loop body has no calls and no branches (with
+  ``EXACT_TRIG = False``, :func:`leaderfollower.engine._sincos.sincos`, vectorised too).
 - **Outcomes inside the loop.** At each output time the lane's state is interpolated (DOP853's
   dense output), the vector field gives its errors and torques, and the final ``|e|``, settling
   time, peak ``|τ|`` and final ``|Θ̃|`` are accumulated exactly as
