@@ -117,6 +117,30 @@ def fma(typingctx, a, b, c):
     return signature, codegen
 
 
+def _openblas_core() -> str:
+    """The kernel set of SciPy's OpenBLAS on this machine ("SkylakeX", "Haswell", ...), "" if unknown."""
+    import ctypes
+    import glob
+    import os
+
+    import scipy
+
+    for path in glob.glob(os.path.join(os.path.dirname(scipy.__file__), os.pardir, "scipy.libs", "*openblas*")):
+        library = ctypes.CDLL(path)
+        for name in ("scipy_openblas_get_corename", "openblas_get_corename", "scipy_openblas_get_corename64_"):
+            function = getattr(library, name, None)
+            if function is not None:
+                function.restype = ctypes.c_char_p
+                return function().decode()
+    return ""
+
+
+OPENBLAS_CORE = _openblas_core()
+HASWELL_ORDER = OPENBLAS_CORE in ("Haswell", "Zen")
+"""Whether SciPy's OpenBLAS runs its Haswell kernels (AVX2; also on Zen), whose ``dgemv`` and
+``ddot`` sum in another order than the SkylakeX build's (both emulated, see :func:`_gemv_lanes`).
+A compile-time constant of the kernels; Numba's cache is per CPU, and so is OpenBLAS's choice."""
+
 LANES = 16
 """Runs integrated side by side by one thread (a compile-time constant of the kernels)."""
 
@@ -664,6 +688,8 @@ def _gemv_lanes(stages, n, count, weights, out, active) -> None:
     4 columns, ``fma(a3, x3, fma(a2, x2, fma(a0, x0, a1 x1)))`` (fma: one rounding), then a block
     of 2, ``fma(a0, x0, a1 x1)``, and one of 1, ``a0 x0``, each block added to the component;
     the last ``n % 4`` components are one fused chain over the columns, ``t = fma(a_c, x_c, t)``.
+    The Haswell build (``HASWELL_ORDER``) sums a block of 4 as ``fma(a2, x2, a0 x0) + fma(a3,
+    x3, a1 x1)``, a block of 2 as ``a0 x0 + a1 x1``, and the last components unfused.
     Found by comparing candidate orders with engine._blas bit for bit; tests/test_ensemble.py
     checks the result against engine._blas for n = 4 ... 69 and 1 ... 16 columns (below 4 rows
     OpenBLAS takes another path, which no fleet has: n >= 7). Every zero weight is kept, so the
@@ -679,18 +705,33 @@ def _gemv_lanes(stages, n, count, weights, out, active) -> None:
             while c + 4 <= count:
                 w0, w1, w2, w3 = weights[c], weights[c + 1], weights[c + 2], weights[c + 3]
                 o0, o1, o2, o3 = _row(c * n + j), _row((c + 1) * n + j), _row((c + 2) * n + j), _row((c + 3) * n + j)
-                for k in range(uint64(active)):
-                    block = fma(stages[o0 + k], w0, stages[o1 + k] * w1)
-                    block = fma(stages[o2 + k], w2, block)
-                    out[o + k] = out[o + k] + fma(stages[o3 + k], w3, block)
+                if HASWELL_ORDER:  # the assembly micro-kernel: two fused pairs, then their sum
+                    for k in range(uint64(active)):
+                        even = fma(stages[o2 + k], w2, stages[o0 + k] * w0)
+                        odd = fma(stages[o3 + k], w3, stages[o1 + k] * w1)
+                        out[o + k] = out[o + k] + (even + odd)
+                else:
+                    for k in range(uint64(active)):
+                        block = fma(stages[o0 + k], w0, stages[o1 + k] * w1)
+                        block = fma(stages[o2 + k], w2, block)
+                        out[o + k] = out[o + k] + fma(stages[o3 + k], w3, block)
                 c += 4
             if count - c >= 2:
                 w0, w1 = weights[c], weights[c + 1]
                 o0, o1 = _row(c * n + j), _row((c + 1) * n + j)
-                for k in range(uint64(active)):
-                    out[o + k] = out[o + k] + fma(stages[o0 + k], w0, stages[o1 + k] * w1)
+                if HASWELL_ORDER:
+                    for k in range(uint64(active)):
+                        out[o + k] = out[o + k] + (stages[o0 + k] * w0 + stages[o1 + k] * w1)
+                else:
+                    for k in range(uint64(active)):
+                        out[o + k] = out[o + k] + fma(stages[o0 + k], w0, stages[o1 + k] * w1)
                 c += 2
             if count - c >= 1:
+                w0, o0 = weights[c], _row(c * n + j)
+                for k in range(uint64(active)):
+                    out[o + k] = out[o + k] + stages[o0 + k] * w0
+        elif HASWELL_ORDER:  # the Haswell build's tail is not contracted
+            for c in range(count):
                 w0, o0 = weights[c], _row(c * n + j)
                 for k in range(uint64(active)):
                     out[o + k] = out[o + k] + stages[o0 + k] * w0
@@ -712,7 +753,7 @@ def _ddot_lanes(x, n, out, active, acc) -> None:
     chain. ``acc`` is a flat (48, LANES) workspace.
     """
     n1 = n & -16
-    n32 = n1 & -32
+    n32 = 0 if HASWELL_ORDER else n1 & -32  # Haswell: 16 per pass only
     for r in range(48):
         o = _row(r)
         for k in range(uint64(active)):
@@ -737,9 +778,20 @@ def _ddot_lanes(x, n, out, active, acc) -> None:
         i += 16
     for k in range(uint64(active)):
         out[k] = 0.0
-    if n1 > 0:
-        o0, o1, o2, o3 = _row(32), _row(33), _row(34), _row(35)  # a_0l of l = 0..3; a_ql is 4 q rows on
-        d1, d2, d3 = _row(4), _row(8), _row(12)
+    o0, o1, o2, o3 = _row(32), _row(33), _row(34), _row(35)  # a_0l of l = 0..3; a_ql is 4 q rows on
+    d1, d2, d3 = _row(4), _row(8), _row(12)
+    if n1 > 0 and HASWELL_ORDER:  # each accumulator's halves, accumulators pairwise, then the pair
+        for k in range(uint64(active)):
+            a0 = acc[o0 + k] + acc[o2 + k]
+            b0 = acc[o1 + k] + acc[o3 + k]
+            a1 = acc[o0 + d1 + k] + acc[o2 + d1 + k]
+            b1 = acc[o1 + d1 + k] + acc[o3 + d1 + k]
+            a2 = acc[o0 + d2 + k] + acc[o2 + d2 + k]
+            b2 = acc[o1 + d2 + k] + acc[o3 + d2 + k]
+            a3 = acc[o0 + d3 + k] + acc[o2 + d3 + k]
+            b3 = acc[o1 + d3 + k] + acc[o3 + d3 + k]
+            out[k] = ((a0 + a1) + (a2 + a3)) + ((b0 + b1) + (b2 + b3))
+    elif n1 > 0:
         for k in range(uint64(active)):
             v0 = ((acc[o0 + k] + acc[o0 + d1 + k]) + acc[o0 + d2 + k]) + acc[o0 + d3 + k]
             v1 = ((acc[o1 + k] + acc[o1 + d1 + k]) + acc[o1 + d2 + k]) + acc[o1 + d3 + k]
@@ -748,8 +800,12 @@ def _ddot_lanes(x, n, out, active, acc) -> None:
             out[k] = (v0 + v2) + (v1 + v3)
     for j in range(n1, n):
         o = _row(j)
-        for k in range(uint64(active)):
-            out[k] = fma(x[o + k], x[o + k], out[k])
+        if HASWELL_ORDER:  # an unfused tail
+            for k in range(uint64(active)):
+                out[k] = out[k] + x[o + k] * x[o + k]
+        else:
+            for k in range(uint64(active)):
+                out[k] = fma(x[o + k], x[o + k], out[k])
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -757,7 +813,7 @@ def _ddot(x: np.ndarray) -> float:
     """``x @ x`` of one vector, bit for bit as OpenBLAS's ``ddot`` (the order of :func:`_ddot_lanes`)."""
     n = x.size
     n1 = n & -16
-    n32 = n1 & -32
+    n32 = 0 if HASWELL_ORDER else n1 & -32
     acc = np.zeros(48)
     i = 0
     while i < n32:
@@ -772,13 +828,21 @@ def _ddot(x: np.ndarray) -> float:
             acc[32 + r] = fma(x[i + r], x[i + r], acc[32 + r])
         i += 16
     dot = 0.0
-    if n1 > 0:
+    if n1 > 0 and HASWELL_ORDER:
+        h = np.empty((4, 2))  # accumulator q's halves: (a_q0 + a_q2, a_q1 + a_q3)
+        for q in range(4):
+            h[q, 0] = acc[32 + 4 * q] + acc[32 + 4 * q + 2]
+            h[q, 1] = acc[32 + 4 * q + 1] + acc[32 + 4 * q + 3]
+        low = (h[0, 0] + h[1, 0]) + (h[2, 0] + h[3, 0])
+        high = (h[0, 1] + h[1, 1]) + (h[2, 1] + h[3, 1])
+        dot = low + high
+    elif n1 > 0:
         v = np.empty(4)
         for lane in range(4):
             v[lane] = ((acc[32 + lane] + acc[36 + lane]) + acc[40 + lane]) + acc[44 + lane]
         dot = (v[0] + v[2]) + (v[1] + v[3])
     for j in range(n1, n):
-        dot = fma(x[j], x[j], dot)
+        dot = dot + x[j] * x[j] if HASWELL_ORDER else fma(x[j], x[j], dot)
     return dot
 
 
