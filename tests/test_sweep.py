@@ -274,10 +274,10 @@ def wait_for_parts(out: Path, count: int, process: subprocess.Popen, timeout: fl
     raise AssertionError(f"fewer than {count} parts after {timeout} s")
 
 
-def long_sweep(folder: Path, runs: int = 12) -> Path:
+def long_sweep(folder: Path, runs: int = 12, duration: float = 20.0) -> Path:
     """2 × runs chunks of one adaptive run each: long enough to kill something in the middle."""
     return sweep_file(
-        folder, runs=runs, axes='"defaults.gains.kd" = [10.0, 20.0]\n', controller="adaptive", duration=20.0
+        folder, runs=runs, axes='"defaults.gains.kd" = [10.0, 20.0]\n', controller="adaptive", duration=duration
     )
 
 
@@ -317,16 +317,22 @@ def test_a_killed_client_resumes_to_the_dataset_of_an_uninterrupted_sweep(tmp_pa
 
 
 def test_ctrl_c_keeps_the_finished_chunks_and_resume_completes_them(tmp_path):
-    # 72 chunks: the 70 left after the second part outlast any pause of this process on a loaded
-    # machine (with 24, a CI run once saw the sweep end before the Ctrl-C reached it)
-    path = long_sweep(tmp_path, runs=36)
+    # 72 chunks of 60 s runs: what is left after the second part outlasts any pause of this process
+    # (with 24 chunks of 20 s, two CI rehearsals on fresh clones saw the command exit 0, with
+    # nothing on stderr: the signal did not interrupt it; the message below says more next time)
+    path = long_sweep(tmp_path, runs=36, duration=60.0)
     sweep = load_sweep(path)
     out = tmp_path / "out"
     process = start_sweep(path, out, "--workers", "1")
-    wait_for_parts(out, 2, process)
+    at_signal = wait_for_parts(out, 2, process)
+    running = process.poll() is None
     os.killpg(process.pid, signal.SIGINT)
-    _, stderr = process.communicate(timeout=120)
-    assert process.returncode == 130, stderr[-3000:]
+    stdout, stderr = process.communicate(timeout=120)
+    assert running, f"the sweep ended before the Ctrl-C, with {at_signal} parts: {stderr[-2000:]}"
+    assert process.returncode == 130, (
+        f"exit {process.returncode}; {at_signal} parts at the Ctrl-C, {len(done_chunks(out))} after; "
+        f"stdout {stdout[-500:]!r}; stderr {stderr[-2000:]!r}"
+    )
     assert "--resume finishes the sweep" in stderr and "Traceback" not in stderr
     kept = done_chunks(out)
     assert 0 < len(kept) < len(sweep.chunks(1))
