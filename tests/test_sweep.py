@@ -257,10 +257,18 @@ def cluster(tmp_path):
     running.stop()
 
 
+def _default_ctrl_c() -> None:
+    """In the child: Ctrl-C at its default, whatever this process inherited. A suite started in the
+    background of a non-interactive shell (``.ci/run &``) has SIGINT ignored, children inherit
+    that, and Python then installs no KeyboardInterrupt handler: the sweep would never see Ctrl-C."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def start_sweep(path: Path, out: Path, *extra: str) -> subprocess.Popen:
     return subprocess.Popen(
         [str(CLI), "sweep", str(path), "--out", str(out), "--chunk", "1", "--no-progress", *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        preexec_fn=_default_ctrl_c,
     )  # fmt: skip
 
 
@@ -317,10 +325,8 @@ def test_a_killed_client_resumes_to_the_dataset_of_an_uninterrupted_sweep(tmp_pa
 
 
 def test_ctrl_c_keeps_the_finished_chunks_and_resume_completes_them(tmp_path):
-    # 72 chunks of 60 s runs: what is left after the second part outlasts any pause of this process
-    # (with 24 chunks of 20 s, two CI rehearsals on fresh clones saw the command exit 0, with
-    # nothing on stderr: the signal did not interrupt it; the message below says more next time)
-    path = long_sweep(tmp_path, runs=36, duration=60.0)
+    # 72 chunks: what is left after the second part outlasts any pause of this process
+    path = long_sweep(tmp_path, runs=36)
     sweep = load_sweep(path)
     out = tmp_path / "out"
     process = start_sweep(path, out, "--workers", "1")
