@@ -136,9 +136,7 @@ def fleet_rhs(t: float, y: np.ndarray, fleet: FleetArrays, dy: np.ndarray, signa
                 dy[h], dy[h + 1], dy[h + 2] = dm1, dm2, dc
             else:
                 u1, u2 = control.known_parameter_control(m1, m2, c, w, qs1, qs2, qds1, qds2, qt1, qt2, kd)
-            q1, q2 = model.map_pair(to_q, v, w)
-            qa1, qa2 = model.generalised_acceleration(m1, m2, c, w, q1, q2, u1, u2)
-            a_v, a_w = model.map_pair(fleet.velocity_map[i], qa1, qa2)
+            a_v, a_w = model.acceleration(m1, m2, c, v, w, u1, u2, fleet.velocity_map[i], to_q)
             dy[base + V], dy[base + OMEGA], dy[base + RHO] = a_v, a_w, rho_dot
         tau1, tau2 = model.wheel_torques(fleet.b_inverse[i], u1, u2)
 

@@ -135,9 +135,7 @@ def sample_update(
         tau1, tau2 = clip(tau1, torque_limit), clip(tau2, torque_limit)
         command1 = b[0, 0] * tau1 + b[0, 1] * tau2
         command2 = b[1, 0] * tau1 + b[1, 1] * tau2
-        q1, q2 = model.map_pair(velocity_map_inverse, v, w)
-        qa1, qa2 = model.generalised_acceleration(m1n, m2n, cn, w, q1, q2, command1, command2)
-        a_v, a_w = model.map_pair(velocity_map, qa1, qa2)
+        a_v, a_w = model.acceleration(m1n, m2n, cn, v, w, command1, command2, velocity_map, velocity_map_inverse)
     out[OUT_E], out[OUT_E + 1], out[OUT_E + 2] = e_th, e_x, e_y
     out[OUT_ETA_STAR], out[OUT_ETA_STAR + 1] = v_s, w_s
     out[OUT_ETA_STAR_DOT], out[OUT_ETA_STAR_DOT + 1] = vd_s, wd_s

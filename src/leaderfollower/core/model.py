@@ -43,9 +43,22 @@ def generalised_acceleration(
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def acceleration(m1: float, m2: float, c: float, v: float, omega: float, u1: float, u2: float) -> tuple[float, float]:
-    """``η̇ = M⁻¹ (u - C(ω) η)`` of eq (2a) with ``q = η``: the accelerations ``(v̇, ω̇)``."""
-    return generalised_acceleration(m1, m2, c, omega, v, omega, u1, u2)
+def acceleration(
+    m1: float,
+    m2: float,
+    c: float,
+    v: float,
+    omega: float,
+    u1: float,
+    u2: float,
+    velocity_map: np.ndarray,
+    velocity_map_inverse: np.ndarray,
+) -> tuple[float, float]:
+    """``(v̇, ω̇) = T q̇`` with ``q̇`` of eq (2a) at ``q = T⁻¹ (v, ω)``: the robot's accelerations under
+    the force ``u``. ``T = I`` (exact) is the paper's reading, the wheel speeds' map Fukao's."""
+    q1, q2 = map_pair(velocity_map_inverse, v, omega)
+    qa1, qa2 = generalised_acceleration(m1, m2, c, omega, q1, q2, u1, u2)
+    return map_pair(velocity_map, qa1, qa2)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

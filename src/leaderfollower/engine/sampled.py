@@ -144,9 +144,9 @@ def _plant_rhs(v_r, w_r, y, fleet, controller, command, dy):
             dy[b + 3] = dy[b + 4] = 0.0
         else:
             m1, m2, c = fleet.params[i, 0], fleet.params[i, 1], fleet.params[i, 2]
-            q1, q2 = model.map_pair(fleet.velocity_map_inverse[i], v, w)
-            qa1, qa2 = model.generalised_acceleration(m1, m2, c, w, q1, q2, command[i, 0], command[i, 1])
-            dy[b + 3], dy[b + 4] = model.map_pair(fleet.velocity_map[i], qa1, qa2)
+            dy[b + 3], dy[b + 4] = model.acceleration(
+                m1, m2, c, v, w, command[i, 0], command[i, 1], fleet.velocity_map[i], fleet.velocity_map_inverse[i]
+            )
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
