@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+from cli_process import run_cli
 
 from leaderfollower.scenario.bundled import bundled_scenario
 from leaderfollower.scenario.toml import MAX_FILE_BYTES
@@ -110,12 +111,7 @@ def test_a_table_that_does_not_parse_names_line_and_column_and_never_quotes_it(t
     secret = "daemon:$6$zqxHashThatMustNotLeak:19000:0:99999:7:::"
     (tmp_path / "ref.csv").write_text(f"t,v,omega\n0,1,0\n1,1,0\n{secret}\n2,1,0\n")
     scenario = table_scenario(tmp_path, "ref.csv")
-    proc = subprocess.run(
-        [sys.executable, "-m", "leaderfollower.cli", "run", str(scenario), "--out", str(tmp_path / "out")],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    proc = run_cli("run", scenario, "--out", tmp_path / "out", cwd=tmp_path, timeout=60)
     assert proc.returncode == 2
     assert "line 4, column 1" in proc.stderr
     assert "zqxHash" not in proc.stderr and "daemon" not in proc.stderr and "19000" not in proc.stderr
@@ -124,12 +120,7 @@ def test_a_table_that_does_not_parse_names_line_and_column_and_never_quotes_it(t
 def test_an_unrelated_file_as_table_is_never_quoted(tmp_path):
     (tmp_path / "passwords").write_text("alice:hunter2\nbob:correct-horse-battery\n")
     scenario = table_scenario(tmp_path, "passwords")
-    proc = subprocess.run(
-        [sys.executable, "-m", "leaderfollower.cli", "run", str(scenario), "--out", str(tmp_path / "out")],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    proc = run_cli("run", scenario, "--out", tmp_path / "out", cwd=tmp_path, timeout=60)
     assert proc.returncode == 2
     assert "hunter2" not in proc.stderr and "horse" not in proc.stderr and "alice" not in proc.stderr
     assert "line 2, column 1" in proc.stderr
@@ -151,13 +142,7 @@ def test_a_bad_name_is_exit_2_in_one_line_without_control_characters(name, where
     else:
         text = text.replace('name = "paper-pe-dynamic"', f'name = "{name}"')
     (tmp_path / "s.toml").write_text(text)
-    proc = subprocess.run(
-        [sys.executable, "-m", "leaderfollower.cli", "run", "s.toml", "--out", "out"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    proc = run_cli("run", "s.toml", "--out", "out", cwd=tmp_path, timeout=60)
     assert proc.returncode == 2, proc.stderr
     assert len(proc.stderr.splitlines()) == 1
     assert all(ch.isprintable() for ch in proc.stderr.rstrip("\n"))
@@ -195,13 +180,7 @@ def test_more_than_a_billion_runs_is_exit_2(how, tmp_path):
         text += "\n[montecarlo]\nruns = 1000000000000000000000000000000\n"
     (tmp_path / "s.toml").write_text(text)
     start = time.monotonic()
-    proc = subprocess.run(
-        [sys.executable, "-m", "leaderfollower.cli", "montecarlo", "s.toml", *options, "--out", "out"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    proc = run_cli("montecarlo", "s.toml", *options, "--out", "out", cwd=tmp_path, timeout=60)
     assert proc.returncode == 2, proc.stderr
     assert len(proc.stderr.splitlines()) == 1 and "runs" in proc.stderr
     assert time.monotonic() - start < 30
@@ -218,13 +197,7 @@ def test_a_huge_value_is_not_echoed_whole(key, tmp_path):
         text = text.replace("atol = 1e-10", f'atol = 1e-10\nengine = "{huge}"')
     assert huge in text
     (tmp_path / "s.toml").write_text(text)
-    proc = subprocess.run(
-        [sys.executable, "-m", "leaderfollower.cli", "run", "s.toml", "--out", "out"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    proc = run_cli("run", "s.toml", "--out", "out", cwd=tmp_path, timeout=60)
     assert proc.returncode == 2
     assert len(proc.stderr.splitlines()) == 1 and len(proc.stderr) <= 401 + len("leaderfollower: error: ")
     assert key.split(".")[-1] in proc.stderr
