@@ -117,9 +117,7 @@ def test_lanes_vector_field_agrees_with_fleet_rhs(controller, reference, paper):
     for k in range(L):
         expected = np.empty(y0.size)
         fleet_rhs(times[k], states[k], fleet, expected, expected_signals)
-        if ensemble.EXACT_TRIG:  # libm's sin and cos, the same operations in the same order
-            np.testing.assert_array_equal(dy[k], expected)
-        np.testing.assert_allclose(dy[k], expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+        np.testing.assert_array_equal(dy[k], expected)  # the same operations in the same order
         rows = sig[:-1, :, k]
         scale = np.abs(expected_signals).max()
         for mine, theirs in (
@@ -138,15 +136,11 @@ CASES = {
 }
 
 
-# Share of runs with the scalar engine's step counts, by case: all of them, since the lanes' vector
-# field is bit-equal to fleet_rhs (libm's sin and cos) and their stage sums and error norms are
-# OpenBLAS's dgemv and ddot to the last bit. With the polynomial sin/cos (EXACT_TRIG = False) a
-# rounding difference flips an accept decision in the ill-conditioned adaptive runs (torques of
-# 1e3-1e5 N m, estimates oscillating at hundreds of rad/s, up to 1e5 steps in 3 s): measured 14 and
-# 16 runs of 20. See docs/performance.md.
-SAME_STEPS = {"kinematic": 1.0, "dynamic": 1.0, "adaptive": 1.0, "random-tree": 1.0}
-if not ensemble.EXACT_TRIG:
-    SAME_STEPS.update(adaptive=0.6, **{"random-tree": 0.7})
+# Every run takes the scalar engine's step counts, since the lanes' vector
+# field is bit-equal to fleet_rhs (one sincos, signals.trig, for both) and their stage sums and error
+# norms are OpenBLAS's dgemv and ddot to the last bit. With libm's sin and cos in fleet_rhs and a
+# polynomial in the lanes, a rounding difference flipped accept decisions in the ill-conditioned
+# adaptive runs (torques of 1e3-1e5 N m, up to 1e5 steps in 3 s): 14 and 16 runs of 20 agreed.
 
 
 @pytest.mark.parametrize("case", list(CASES))
@@ -163,7 +157,7 @@ def test_ensemble_takes_the_scalar_engines_steps_and_gives_its_outcomes(case, pa
     same_steps = [
         (done.accepted[r], done.rejected[r]) == (status[5], status[6]) for r, (status, _) in enumerate(scalar)
     ]
-    assert np.mean(same_steps) >= SAME_STEPS[case]
+    assert np.all(same_steps)
     for r, (status, states) in enumerate(scalar):
         assert done.status[r] == status[0] == dop853.FINISHED
         assert done.samples[r] == status[3] == times.size
@@ -267,10 +261,7 @@ def test_montecarlo_rows_of_both_engines_agree(paper):
     for a, b in zip(fast.rows, exact.rows, strict=True):
         assert (a["run"], a["status"], a["message"]) == (b["run"], b["status"], b["message"])
         for column in fast.columns[2:-1]:
-            # with the polynomial sin/cos, the adaptive loop's peak torques and estimates only to
-            # 1e-3 where a rounding difference changed a step (see SAME_STEPS)
-            loose = not ensemble.EXACT_TRIG and column.endswith(("peak_tau", "final_theta_tilde", "settle_time"))
-            assert a[column] == pytest.approx(b[column], rel=1e-3 if loose else 1e-6, nan_ok=True), column
+            assert a[column] == pytest.approx(b[column], rel=1e-6, nan_ok=True), column
     with pytest.raises(ValueError, match="unknown engine"):
         montecarlo(scenario, engine="fast")
 

@@ -13,26 +13,29 @@ from numba import njit
 
 from leaderfollower.core.layout import RHO_FORWARDED, RHO_LEADER
 from leaderfollower.core.model import coriolis_term, inertia_times
+from leaderfollower.signals.trig import sincos
 
 _SERIES_BELOW = 2e-2  # |s| under which sinc and its derivative use their Taylor series
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def sinc(s: float) -> float:
     """``φ(s) = sin(s)/s`` with ``φ(0) = 1`` (series near 0 to full double precision)."""
     if abs(s) < _SERIES_BELOW:
         s2 = s * s
         return 1.0 - s2 / 6.0 * (1.0 - s2 / 20.0 * (1.0 - s2 / 42.0))
-    return np.sin(s) / s
+    sin_s, _ = sincos(s)
+    return sin_s / s
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def sinc_derivative(s: float) -> float:
     """``φ'(s) = (s cos s - sin s)/s²`` (series ``-s/3 + s³/30 - s⁵/840`` near 0)."""
     if abs(s) < _SERIES_BELOW:
         s2 = s * s
         return -s / 3.0 * (1.0 - s2 / 10.0 * (1.0 - s2 / 28.0))
-    return (s * np.cos(s) - np.sin(s)) / (s * s)
+    sin_s, cos_s = sincos(s)
+    return (s * cos_s - sin_s) / (s * s)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -45,7 +48,7 @@ def formation_error(
     """
     p_x = x_l - x - d_x
     p_y = y_l - y - d_y
-    cos_t, sin_t = np.cos(theta), np.sin(theta)
+    sin_t, cos_t = sincos(theta)
     return theta_l - theta, cos_t * p_x + sin_t * p_y, -sin_t * p_x + cos_t * p_y
 
 
@@ -54,11 +57,8 @@ def error_rates(
     e_theta: float, e_x: float, e_y: float, v: float, omega: float, v_l: float, omega_l: float
 ) -> tuple[float, float, float]:
     """``(ė_θ, ė_x, ė_y)`` of eq (6), with the follower's actual ``v, ω``."""
-    return (
-        omega_l - omega,
-        omega * e_y - v + v_l * np.cos(e_theta),
-        -omega * e_x + v_l * np.sin(e_theta),
-    )
+    sin_e, cos_e = sincos(e_theta)
+    return omega_l - omega, omega * e_y - v + v_l * cos_e, -omega * e_x + v_l * sin_e
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -68,7 +68,7 @@ def weight_gain(v_l: float, omega_l: float, threshold: float) -> float:
     return 0.0 if norm <= threshold else norm
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def virtual_control(
     e_theta: float,
     e_x: float,
@@ -83,12 +83,13 @@ def virtual_control(
 ) -> tuple[float, float]:
     """``(v*, ω*)`` of eq (10): the velocities that drive the formation error to zero."""
     n = np.sqrt(e_x * e_x + e_y * e_y)
-    v_star = v_l * np.cos(e_theta) + kx * e_x
+    _, cos_e = sincos(e_theta)
+    v_star = v_l * cos_e + kx * e_x
     omega_star = omega_l + ktheta * e_theta + ky * e_y * v_l * sinc(e_theta) + rho * ky * p * n
     return v_star, omega_star
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def virtual_control_rate(
     e_theta: float,
     e_x: float,
@@ -115,7 +116,8 @@ def virtual_control_rate(
     n = np.sqrt(e_x * e_x + e_y * e_y)
     n_dot = (e_x * e_x_dot + e_y * e_y_dot) / n if n > 0.0 else 0.0
     phi = sinc(e_theta)
-    v_star_dot = v_l_dot * np.cos(e_theta) - v_l * np.sin(e_theta) * e_theta_dot + kx * e_x_dot
+    sin_e, cos_e = sincos(e_theta)
+    v_star_dot = v_l_dot * cos_e - v_l * sin_e * e_theta_dot + kx * e_x_dot
     omega_star_dot = (
         omega_l_dot
         + ktheta * e_theta_dot

@@ -12,11 +12,14 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from leaderfollower.signals.trig import sincos
+
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def unicycle_rates(theta: float, v: float, omega: float) -> tuple[float, float, float]:
     """``(ẋ, ẏ, θ̇)`` of eq (1) for heading θ, forward velocity v and angular velocity ω."""
-    return v * np.cos(theta), v * np.sin(theta), omega
+    sin_t, cos_t = sincos(theta)
+    return v * cos_t, v * sin_t, omega
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

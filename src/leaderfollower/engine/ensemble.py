@@ -57,7 +57,6 @@ from leaderfollower.core.layout import (
     X,
     Y,
 )
-from leaderfollower.engine._sincos import libm_sincos, sincos
 from leaderfollower.engine.dop853 import DIVERGED as DIVERGED
 from leaderfollower.engine.dop853 import (
     E3,
@@ -99,6 +98,7 @@ from leaderfollower.signals.expressions import (
     OP_TIME,
 )
 from leaderfollower.signals.reference import SIGNAL_OMEGA, SIGNAL_P, SIGNAL_V
+from leaderfollower.signals.trig import sincos
 
 
 @intrinsic
@@ -143,16 +143,6 @@ A compile-time constant of the kernels; Numba's cache is per CPU, and so is Open
 
 LANES = 16
 """Runs integrated side by side by one thread (a compile-time constant of the kernels)."""
-
-EXACT_TRIG = True
-"""``sin`` and ``cos`` from libm, as :func:`leaderfollower.core.closedloop.fleet_rhs` computes them:
-every lane's vector field is then bit-equal to the scalar engine's, and with the stage sums in
-OpenBLAS's order every run takes dop853.integrate's steps exactly. ``False``: the vectorisable
-polynomial of :mod:`leaderfollower.engine._sincos` (within 2 ulp), faster, but in ill-conditioned
-runs a rounding difference then flips an accept decision (docs/performance.md has both measured).
-A compile-time constant: changing it recompiles the kernels."""
-
-_lane_sincos = libm_sincos if EXACT_TRIG else sincos
 
 RUNNING = -1  # lane status while its run is under way (the others are dop853's codes)
 
@@ -269,12 +259,12 @@ def _signal_lanes(ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, o
             va, da = _row(2 * sp - 2), _row(2 * sp - 1)
             if op == OP_SIN:
                 for k in range(uint64(lo), uint64(hi)):
-                    s, c = _lane_sincos(stack[va + k])
+                    s, c = sincos(stack[va + k])
                     stack[da + k] = c * stack[da + k]
                     stack[va + k] = s
             elif op == OP_COS:
                 for k in range(uint64(lo), uint64(hi)):
-                    s, c = _lane_sincos(stack[va + k])
+                    s, c = sincos(stack[va + k])
                     stack[da + k] = -s * stack[da + k]
                     stack[va + k] = c
             elif op == OP_NEG:
@@ -378,10 +368,10 @@ def _robot_lanes(controller, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -
             scr[_C + k] = y[o_own + _B_C + k]
     for k in range(uint64(lo), uint64(hi)):  # sin and cos in a loop of their own (libm: scalar calls)
         theta = scr[_TH + k]
-        sin_t, cos_t = _lane_sincos(theta)
+        sin_t, cos_t = sincos(theta)
         scr[_SIN_T + k] = sin_t
         scr[_COS_T + k] = cos_t
-        sin_e, cos_e = _lane_sincos(scr[_TH_L + k] - theta)
+        sin_e, cos_e = sincos(scr[_TH_L + k] - theta)
         scr[_SIN_E + k] = sin_e
         scr[_COS_E + k] = cos_e
     for k in range(uint64(lo), uint64(hi)):  # the closed loop, on the scratch table alone
@@ -527,7 +517,7 @@ def lanes_rhs(fleet: FleetArrays, t, y, y_row: int, dy, dy_row: int, sig, scr, s
     _signal_lanes(ops, consts, start, SIGNAL_P, t, lo, hi, breaks, coeffs, stack, sig, ref + SIG_P, ref + SIG_P + 1)
     o_ref, o_y, o_dy = _row(ref), _row(y_row), _row(dy_row)
     for k in range(uint64(lo), uint64(hi)):  # the reference vehicle (1)
-        sin_r, cos_r = _lane_sincos(y[o_y + _B_TH + k])
+        sin_r, cos_r = sincos(y[o_y + _B_TH + k])
         v_r = sig[o_ref + _G_V + k]
         dy[o_dy + _B_X + k] = v_r * cos_r
         dy[o_dy + _B_Y + k] = v_r * sin_r

@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from leaderfollower.signals.trig import sincos
+
 __all__ = [
     "MAX_DEPTH",
     "MAX_EXPONENT",
@@ -554,11 +556,13 @@ def eval_signal(ops, consts, start, index, t, breaks, coeffs, stack):
                 value = -a
                 deriv = -da
             elif op == OP_SIN:
-                value = np.sin(a)
-                deriv = np.cos(a) * da
+                sin_a, cos_a = sincos(a)
+                value = sin_a
+                deriv = cos_a * da
             elif op == OP_COS:
-                value = np.cos(a)
-                deriv = -np.sin(a) * da
+                sin_a, cos_a = sincos(a)
+                value = cos_a
+                deriv = -sin_a * da
             elif op == OP_TAN:
                 value = np.tan(a)
                 ca = np.cos(a)
