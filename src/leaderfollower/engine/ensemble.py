@@ -495,6 +495,29 @@ def _adaptive_lanes(fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
     _robot_lanes(ADAPTIVE, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
 
 
+@njit(cache=True, nogil=True, error_model="numpy")
+def _errors_lanes(fleet: FleetArrays, y, sig, lo: int, hi: int) -> None:
+    """Only the formation errors (5) of every robot, and zero torques, into ``sig``: what the
+    outcomes read of the kinematic loop (its ``τ`` is 0), with fleet_rhs's arithmetic."""
+    stride = _STRIDES[fleet.controller]
+    for i in fleet.order:
+        leader = fleet.parents[i]
+        o_own = _row(REFERENCE_SIZE + i * stride)
+        o_pose = _row(0 if leader < 0 else REFERENCE_SIZE + leader * stride)
+        o_sig = _row(i * SIG_ROWS)
+        d_x, d_y = fleet.offsets[i, 0], fleet.offsets[i, 1]
+        for k in range(uint64(lo), uint64(hi)):
+            theta = y[o_own + _B_TH + k]
+            sin_t, cos_t = sincos(theta)
+            p_x = y[o_pose + _B_X + k] - y[o_own + _B_X + k] - d_x
+            p_y = y[o_pose + _B_Y + k] - y[o_own + _B_Y + k] - d_y
+            sig[o_sig + _G_ETH + k] = y[o_pose + _B_TH + k] - theta
+            sig[o_sig + _G_EX + k] = cos_t * p_x + sin_t * p_y
+            sig[o_sig + _G_EY + k] = -sin_t * p_x + cos_t * p_y
+            sig[o_sig + _G_TAU1 + k] = 0.0
+            sig[o_sig + _G_TAU2 + k] = 0.0
+
+
 # Each piece of the vector field is a function of its own: with all of them inlined into one, the
 # function kept Numba's atomic increments and decrements of its array arguments on every call (its
 # refcount pruning did not apply), and took minutes to compile. Whether the split removes them all
@@ -550,7 +573,15 @@ class Workspace(NamedTuple):
     scr: np.ndarray  # (SCRATCH_ROWS rows)
     stack: np.ndarray  # (2 depth rows)
     t_eval: np.ndarray  # (LANES,) time of each lane's current evaluation
+    y_sample: np.ndarray  # (n rows) interpolated states at output times, a slot per column
+    dy_sample: np.ndarray  # (n rows) their ẏ (not used; lanes_rhs writes it)
+    t_sample: np.ndarray  # (LANES,) the output time of each slot
+    x_sample: np.ndarray  # (LANES,) its fraction of its lane's step
+    slot_norms: np.ndarray  # (3 rows) |e|, |τ| and |Θ̃| of one robot at each slot
+    slot_lane: np.ndarray  # (LANES,) the lane each slot samples
+    slot_sample: np.ndarray  # (LANES,) and which of its output times
     h: np.ndarray  # (LANES,) step of the current attempt
+    h_rows: np.ndarray  # (n rows) h repeated in every row, so that products with it are flat loops
     mask: np.ndarray  # (LANES,) 1.0 where the attempt was accepted
     sum5: np.ndarray  # (LANES,) and the rest: per-lane sums of the error norm
     sum3: np.ndarray
@@ -564,9 +595,9 @@ class Workspace(NamedTuple):
 
 
 # rows of lane_float and lane_int
-LF_T, LF_H_ABS, LF_T_NEW, LF_MIN_STEP, LF_DISTANCE, LF_X = range(6)
+LF_T, LF_H_ABS, LF_T_NEW, LF_MIN_STEP, LF_DISTANCE = range(5)
 LI_RUN, LI_STATUS, LI_BAD, LI_NFEV, LI_ACCEPTED, LI_REJECTED, LI_SAMPLE, LI_FLAGS = range(8)
-FLAG_FRESH, FLAG_REJECTED, FLAG_ACCEPT, FLAG_SAMPLE = 1, 2, 4, 8
+FLAG_FRESH, FLAG_REJECTED, FLAG_ACCEPT = 1, 2, 4
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -669,8 +700,8 @@ def _retire_lane(w, k, out_int, out_float, out_robot) -> None:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _gemv_lanes(stages, n, count, weights, out, active) -> None:
-    """``out = stages[:count].T @ weights[:count]`` per lane, bit for bit as OpenBLAS's ``dgemv``.
+def _gemv_lanes(stages, n, count, weights, out) -> None:
+    """``out = stages[:count].T @ weights[:count]`` in every lane, bit for bit as OpenBLAS's ``dgemv``.
 
     ``np.dot(K[:s].T, a)`` (SciPy's DOP853, and dop853.integrate through engine._blas) is
     ``dgemv('n')`` on the (n, s) column-major transpose. SciPy's OpenBLAS on this machine
@@ -684,57 +715,62 @@ def _gemv_lanes(stages, n, count, weights, out, active) -> None:
     checks the result against engine._blas for n = 4 ... 69 and 1 ... 16 columns (below 4 rows
     OpenBLAS takes another path, which no fleet has: n >= 7). Every zero weight is kept, so the
     results are the same to the last bit.
+
+    The first ``n - n % 4`` components of a stage are one contiguous block of the flat table (all
+    lanes), so each block of columns is one long loop: the loop overhead, not the arithmetic, was
+    most of the time with a loop per component. Inactive lanes compute on stale values (never read).
     """
-    rows4 = n - (n & 3)
-    for j in range(n):
-        o = _row(j)
-        for k in range(uint64(active)):
-            out[o + k] = 0.0
-        if j < rows4:
-            c = 0
-            while c + 4 <= count:
-                w0, w1, w2, w3 = weights[c], weights[c + 1], weights[c + 2], weights[c + 3]
-                o0, o1, o2, o3 = _row(c * n + j), _row((c + 1) * n + j), _row((c + 2) * n + j), _row((c + 3) * n + j)
-                if HASWELL_ORDER:  # the assembly micro-kernel: two fused pairs, then their sum
-                    for k in range(uint64(active)):
-                        even = fma(stages[o2 + k], w2, stages[o0 + k] * w0)
-                        odd = fma(stages[o3 + k], w3, stages[o1 + k] * w1)
-                        out[o + k] = out[o + k] + (even + odd)
-                else:
-                    for k in range(uint64(active)):
-                        block = fma(stages[o0 + k], w0, stages[o1 + k] * w1)
-                        block = fma(stages[o2 + k], w2, block)
-                        out[o + k] = out[o + k] + fma(stages[o3 + k], w3, block)
-                c += 4
-            if count - c >= 2:
-                w0, w1 = weights[c], weights[c + 1]
-                o0, o1 = _row(c * n + j), _row((c + 1) * n + j)
-                if HASWELL_ORDER:
-                    for k in range(uint64(active)):
-                        out[o + k] = out[o + k] + (stages[o0 + k] * w0 + stages[o1 + k] * w1)
-                else:
-                    for k in range(uint64(active)):
-                        out[o + k] = out[o + k] + fma(stages[o0 + k], w0, stages[o1 + k] * w1)
-                c += 2
-            if count - c >= 1:
-                w0, o0 = weights[c], _row(c * n + j)
-                for k in range(uint64(active)):
-                    out[o + k] = out[o + k] + stages[o0 + k] * w0
-        elif HASWELL_ORDER:  # the Haswell build's tail is not contracted
-            for c in range(count):
-                w0, o0 = weights[c], _row(c * n + j)
-                for k in range(uint64(active)):
-                    out[o + k] = out[o + k] + stages[o0 + k] * w0
+    head = uint64((n - (n & 3)) * LANES)
+    size = uint64(n * LANES)
+    stage = uint64(n * LANES)
+    for q in range(size):
+        out[q] = 0.0
+    c = 0
+    while c + 4 <= count:
+        w0, w1, w2, w3 = weights[c], weights[c + 1], weights[c + 2], weights[c + 3]
+        o0 = uint64(c) * stage
+        o1 = o0 + stage
+        o2 = o1 + stage
+        o3 = o2 + stage
+        if HASWELL_ORDER:  # the assembly micro-kernel: two fused pairs, then their sum
+            for q in range(head):
+                even = fma(stages[o2 + q], w2, stages[o0 + q] * w0)
+                odd = fma(stages[o3 + q], w3, stages[o1 + q] * w1)
+                out[q] = out[q] + (even + odd)
         else:
-            for c in range(count):
-                w0, o0 = weights[c], _row(c * n + j)
-                for k in range(uint64(active)):
-                    out[o + k] = fma(stages[o0 + k], w0, out[o + k])
+            for q in range(head):
+                block = fma(stages[o0 + q], w0, stages[o1 + q] * w1)
+                block = fma(stages[o2 + q], w2, block)
+                out[q] = out[q] + fma(stages[o3 + q], w3, block)
+        c += 4
+    if count - c >= 2:
+        w0, w1 = weights[c], weights[c + 1]
+        o0 = uint64(c) * stage
+        o1 = o0 + stage
+        if HASWELL_ORDER:
+            for q in range(head):
+                out[q] = out[q] + (stages[o0 + q] * w0 + stages[o1 + q] * w1)
+        else:
+            for q in range(head):
+                out[q] = out[q] + fma(stages[o0 + q], w0, stages[o1 + q] * w1)
+        c += 2
+    if count - c >= 1:
+        w0, o0 = weights[c], uint64(c) * stage
+        for q in range(head):
+            out[q] = out[q] + stages[o0 + q] * w0
+    for c in range(count):  # the last n % 4 components
+        w0, o0 = weights[c], uint64(c) * stage
+        if HASWELL_ORDER:  # the Haswell build's tail is not contracted
+            for q in range(head, size):
+                out[q] = out[q] + stages[o0 + q] * w0
+        else:
+            for q in range(head, size):
+                out[q] = fma(stages[o0 + q], w0, out[q])
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _ddot_lanes(x, n, out, active, acc) -> None:
-    """``out[k] = x[:, k] @ x[:, k]`` per lane, bit for bit as OpenBLAS's ``ddot`` on SkylakeX.
+def _ddot_lanes(x, n, out, acc) -> None:
+    """``out[k] = x[:, k] @ x[:, k]`` in every lane, bit for bit as OpenBLAS's ``ddot`` on SkylakeX.
 
     kernel/x86_64/ddot.c with its SkylakeX micro-kernel: the first ``n & -16`` elements go
     into fused accumulators, 32 (four 8-wide vectors) per pass while 32 remain, folded to 16
@@ -744,34 +780,30 @@ def _ddot_lanes(x, n, out, active, acc) -> None:
     """
     n1 = n & -16
     n32 = 0 if HASWELL_ORDER else n1 & -32  # Haswell: 16 per pass only
-    for r in range(48):
-        o = _row(r)
-        for k in range(uint64(active)):
-            acc[o + k] = 0.0
+    for q in range(uint64(48 * LANES)):
+        acc[q] = 0.0
     i = 0
-    while i < n32:
-        for r in range(32):
-            o_a, o_x = _row(r), _row(i + r)
-            for k in range(uint64(active)):
-                acc[o_a + k] = fma(x[o_x + k], x[o_x + k], acc[o_a + k])
+    while i < n32:  # accumulators 0 .. 31 take rows i .. i + 31: one block of the flat table
+        o_x = _row(i)
+        for q in range(uint64(32 * LANES)):
+            acc[q] = fma(x[o_x + q], x[o_x + q], acc[q])
         i += 32
-    for q in range(4):
-        for lane in range(4):
-            o_n, o_lo, o_hi = _row(32 + 4 * q + lane), _row(8 * q + lane), _row(8 * q + lane + 4)
-            for k in range(uint64(active)):
-                acc[o_n + k] = acc[o_lo + k] + acc[o_hi + k]
+    for q4 in range(4):  # folded: 32 + 4 q4 + l = (8 q4 + l) + (8 q4 + 4 + l), l = 0 .. 3
+        o_n, o_lo, o_hi = _row(32 + 4 * q4), _row(8 * q4), _row(8 * q4 + 4)
+        for q in range(uint64(4 * LANES)):
+            acc[o_n + q] = acc[o_lo + q] + acc[o_hi + q]
+    o_16 = _row(32)
     while i < n1:
-        for r in range(16):
-            o_a, o_x = _row(32 + r), _row(i + r)
-            for k in range(uint64(active)):
-                acc[o_a + k] = fma(x[o_x + k], x[o_x + k], acc[o_a + k])
+        o_x = _row(i)
+        for q in range(uint64(16 * LANES)):
+            acc[o_16 + q] = fma(x[o_x + q], x[o_x + q], acc[o_16 + q])
         i += 16
-    for k in range(uint64(active)):
+    for k in range(uint64(LANES)):
         out[k] = 0.0
     o0, o1, o2, o3 = _row(32), _row(33), _row(34), _row(35)  # a_0l of l = 0..3; a_ql is 4 q rows on
     d1, d2, d3 = _row(4), _row(8), _row(12)
     if n1 > 0 and HASWELL_ORDER:  # each accumulator's halves, accumulators pairwise, then the pair
-        for k in range(uint64(active)):
+        for k in range(uint64(LANES)):
             a0 = acc[o0 + k] + acc[o2 + k]
             b0 = acc[o1 + k] + acc[o3 + k]
             a1 = acc[o0 + d1 + k] + acc[o2 + d1 + k]
@@ -782,7 +814,7 @@ def _ddot_lanes(x, n, out, active, acc) -> None:
             b3 = acc[o1 + d3 + k] + acc[o3 + d3 + k]
             out[k] = ((a0 + a1) + (a2 + a3)) + ((b0 + b1) + (b2 + b3))
     elif n1 > 0:
-        for k in range(uint64(active)):
+        for k in range(uint64(LANES)):
             v0 = ((acc[o0 + k] + acc[o0 + d1 + k]) + acc[o0 + d2 + k]) + acc[o0 + d3 + k]
             v1 = ((acc[o1 + k] + acc[o1 + d1 + k]) + acc[o1 + d2 + k]) + acc[o1 + d3 + k]
             v2 = ((acc[o2 + k] + acc[o2 + d1 + k]) + acc[o2 + d2 + k]) + acc[o2 + d3 + k]
@@ -791,10 +823,10 @@ def _ddot_lanes(x, n, out, active, acc) -> None:
     for j in range(n1, n):
         o = _row(j)
         if HASWELL_ORDER:  # an unfused tail
-            for k in range(uint64(active)):
+            for k in range(uint64(LANES)):
                 out[k] = out[k] + x[o + k] * x[o + k]
         else:
-            for k in range(uint64(active)):
+            for k in range(uint64(LANES)):
                 out[k] = fma(x[o + k], x[o + k], out[k])
 
 
@@ -837,133 +869,155 @@ def _ddot(x: np.ndarray) -> float:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _combine(stages, n, count, weights, y, h, out, active) -> None:
-    """``out = y + np.dot(stages[:count].T, weights[:count]) * h`` per lane, as SciPy forms it."""
-    _gemv_lanes(stages, n, count, weights, out, active)
-    for j in range(n):
-        o = _row(j)
-        for k in range(uint64(active)):
-            out[o + k] = y[o + k] + out[o + k] * h[k]
+def _combine(stages, n, count, weights, y, h_rows, out) -> None:
+    """``out = y + np.dot(stages[:count].T, weights[:count]) * h`` per lane, as SciPy forms it
+    (``h_rows``: each lane's step in every row)."""
+    _gemv_lanes(stages, n, count, weights, out)
+    for q in range(uint64(n * LANES)):
+        out[q] = y[q] + out[q] * h_rows[q]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _width(active: int) -> int:
+    """Lanes a vector-field pass computes: the active ones, rounded up to whole 4-wide vectors."""
+    return min(LANES, (active + 3) & -4)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _stages(fleet, w, first, last, n, active) -> None:
     """Stages ``first .. last-1`` of every active lane: their states, then the vector field."""
     for s in range(first, last):
-        _combine(w.stages, n, s, A[s], w.y, w.h, w.y_stage, active)
+        _combine(w.stages, n, s, A[s], w.y, w.h_rows, w.y_stage)
         for k in range(active):
             w.t_eval[k] = w.lane_float[LF_T, k] + C[s] * w.h[k]
-        lanes_rhs(fleet, w.t_eval, w.y_stage, 0, w.stages, s * n, w.sig, w.scr, w.stack, 0, active)
+        lanes_rhs(fleet, w.t_eval, w.y_stage, 0, w.stages, s * n, w.sig, w.scr, w.stack, 0, _width(active))
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _error_sums(w, n, active, rtol, atol) -> None:
+def _error_sums(w, n, rtol, atol) -> None:
     """Per lane, the squared norms of SciPy's 5th- and 3rd-order error estimates, scaled: the
     ``np.dot`` of the stages with E5 and E3, divided by the scale, then ``ddot`` of each with
     itself, in OpenBLAS's orders (as dop853.integrate and SciPy form them)."""
     stages, y, y_new = w.stages, w.y, w.y_new
     err5, err3 = w.err5, w.err3
-    _gemv_lanes(stages, n, N_STAGES + 1, E5, err5, active)
-    _gemv_lanes(stages, n, N_STAGES + 1, E3, err3, active)
-    for j in range(n):
-        o = _row(j)
-        for k in range(uint64(active)):
-            scale = atol + max(abs(y[o + k]), abs(y_new[o + k])) * rtol
-            err5[o + k] = err5[o + k] / scale
-            err3[o + k] = err3[o + k] / scale
-    _ddot_lanes(err5, n, w.sum5, active, w.dot_acc)
-    _ddot_lanes(err3, n, w.sum3, active, w.dot_acc)
+    _gemv_lanes(stages, n, N_STAGES + 1, E5, err5)
+    _gemv_lanes(stages, n, N_STAGES + 1, E3, err3)
+    for q in range(uint64(n * LANES)):
+        scale = atol + max(abs(y[q]), abs(y_new[q])) * rtol
+        err5[q] = err5[q] / scale
+        err3[q] = err3[q] / scale
+    _ddot_lanes(err5, n, w.sum5, w.dot_acc)
+    _ddot_lanes(err3, n, w.sum3, w.dot_acc)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _dense_output(w, n, active) -> None:
-    """The coefficients of DOP853's dense output (scipy's Dop853DenseOutput) for every lane."""
-    stages, dense, y, y_new, h = w.stages, w.dense, w.y, w.y_new, w.h
-    for j in range(n):
-        for r in range(INTERPOLATOR_POWER - 3):
-            o_r = _row((3 + r) * n + j)
-            for k in range(uint64(active)):
-                dense[o_r + k] = 0.0
-            for s in range(N_STAGES_EXTENDED):
-                weight = D[r, s]
-                if weight != 0.0:
-                    o_s = _row(s * n + j)
-                    for k in range(uint64(active)):
-                        dense[o_r + k] += weight * stages[o_s + k]
-            for k in range(uint64(active)):
-                dense[o_r + k] *= h[k]
-        o, o0, o1, o2 = _row(j), _row(j), _row(n + j), _row(2 * n + j)
-        o_k0, o_k12 = _row(j), _row(N_STAGES * n + j)
-        for k in range(uint64(active)):
-            delta = y_new[o + k] - y[o + k]
-            dense[o0 + k] = delta
-            dense[o1 + k] = h[k] * stages[o_k0 + k] - delta
-            dense[o2 + k] = 2.0 * delta - h[k] * (stages[o_k12 + k] + stages[o_k0 + k])
+def _dense_output(w, n) -> None:
+    """The coefficients of DOP853's dense output (scipy's Dop853DenseOutput) in every lane."""
+    stages, dense, y, y_new, h = w.stages, w.dense, w.y, w.y_new, w.h_rows
+    size = uint64(n * LANES)
+    for r in range(INTERPOLATOR_POWER - 3):
+        o_r = uint64((3 + r) * n * LANES)
+        for q in range(size):
+            dense[o_r + q] = 0.0
+        for s in range(N_STAGES_EXTENDED):
+            weight = D[r, s]
+            if weight != 0.0:
+                o_s = uint64(s * n * LANES)
+                for q in range(size):
+                    dense[o_r + q] += weight * stages[o_s + q]
+        for q in range(size):
+            dense[o_r + q] *= h[q]
+    o1, o2, o_k12 = _row(n), _row(2 * n), _row(N_STAGES * n)
+    for q in range(size):
+        delta = y_new[q] - y[q]
+        dense[q] = delta
+        dense[o1 + q] = h[q] * stages[q] - delta
+        dense[o2 + q] = 2.0 * delta - h[q] * (stages[o_k12 + q] + stages[q])
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _interpolate(w, n, active) -> None:
-    """``y_stage`` = each lane's dense output at its fraction ``x`` of the step."""
-    dense, y, out, x_lane = w.dense, w.y, w.y_stage, w.err5
-    for k in range(active):
-        x_lane[k] = w.lane_float[LF_X, k]
+def _interpolate_slots(w, n, k, first, count) -> None:
+    """Lane ``k``'s dense output at the fractions ``x_sample[first : first + count]`` of its step,
+    into those columns of ``y_sample`` (a lane passes several output times in a long step: the
+    loop over them vectorises)."""
+    dense, y, out, xs = w.dense, w.y, w.y_sample, w.x_sample
     for j in range(n):
-        o = _row(j)
-        o0, o1, o2, o3 = _row(j), _row(n + j), _row(2 * n + j), _row(3 * n + j)
-        o4, o5, o6 = _row(4 * n + j), _row(5 * n + j), _row(6 * n + j)
-        for k in range(uint64(active)):
-            x = x_lane[k]
+        o = j * LANES
+        c6, c5, c4 = dense[(6 * n + j) * LANES + k], dense[(5 * n + j) * LANES + k], dense[(4 * n + j) * LANES + k]
+        c3, c2, c1 = dense[(3 * n + j) * LANES + k], dense[(2 * n + j) * LANES + k], dense[(n + j) * LANES + k]
+        c0, y0 = dense[o + k], y[o + k]
+        for q in range(uint64(first), uint64(first + count)):
+            x = xs[q]
             x1 = 1.0 - x
-            acc = dense[o6 + k] * x
-            acc = (acc + dense[o5 + k]) * x1
-            acc = (acc + dense[o4 + k]) * x
-            acc = (acc + dense[o3 + k]) * x1
-            acc = (acc + dense[o2 + k]) * x
-            acc = (acc + dense[o1 + k]) * x1
-            acc = (acc + dense[o0 + k]) * x
-            out[o + k] = acc + y[o + k]
+            acc = c6 * x
+            acc = (acc + c5) * x1
+            acc = (acc + c4) * x
+            acc = (acc + c3) * x1
+            acc = (acc + c2) * x
+            acc = (acc + c1) * x1
+            acc = (acc + c0) * x
+            out[o + q] = acc + y0
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _record_sample(fleet, w, k, sample, tolerance, states_out) -> None:
-    """Accumulate lane ``k``'s outcomes at output sample ``sample`` (its state is in y_stage).
+def _record_samples(fleet, w, slots, tolerance, states_out) -> None:
+    """Accumulate the outcomes of the ``slots`` samples (states and signals in the columns of the
+    sample tables) into their lanes, in queue order: per lane, time order.
 
     The arithmetic of results._outcome, in time order: ``|e|`` at the last sample, the time from
     which ``|e|`` stays below ``tolerance`` (a sample above it restarts the clock), the largest
-    ``|τ|``, ``|Θ̃|`` at the last sample, and the largest ``|e|`` at the first sample.
+    ``|τ|``, ``|Θ̃|`` at the last sample, and the largest ``|e|`` at the first sample. The norms
+    are computed for all slots at once, then reduced slot by slot.
     """
-    sig, acc, y = w.sig, w.acc, w.y_stage
-    t_sample = w.t_eval[k]
+    sig, acc, y, norms = w.sig, w.acc, w.y_sample, w.slot_norms
     controller = fleet.controller
     stride = _STRIDES[controller]
+    o_e, o_tau, o_tilde = _row(0), _row(1), _row(2)
     for i in range(fleet.parents.size):
         own = i * SIG_ROWS
         a = i * OUTCOMES
-        e_th = sig[(own + SIG_E) * LANES + k]
-        e_x = sig[(own + SIG_E + 1) * LANES + k]
-        e_y = sig[(own + SIG_E + 2) * LANES + k]
-        norm = np.sqrt(e_th**2 + e_x**2 + e_y**2)
-        acc[a + OUT_FINAL_E, k] = norm
-        if sample == 0:
-            w.lane_float[LF_DISTANCE, k] = max(w.lane_float[LF_DISTANCE, k], norm)
-        if norm < tolerance:
-            if np.isnan(acc[a + OUT_SETTLE, k]):
-                acc[a + OUT_SETTLE, k] = t_sample
-        else:
-            acc[a + OUT_SETTLE, k] = np.nan
-        tau1, tau2 = sig[(own + SIG_TAU) * LANES + k], sig[(own + SIG_TAU + 1) * LANES + k]
-        acc[a + OUT_PEAK_TAU, k] = max(acc[a + OUT_PEAK_TAU, k], np.sqrt(tau1**2 + tau2**2))
+        o_th, o_x, o_y = _row(own + SIG_E), _row(own + SIG_E + 1), _row(own + SIG_E + 2)
+        o_t1, o_t2 = _row(own + SIG_TAU), _row(own + SIG_TAU + 1)
+        for q in range(uint64(slots)):
+            norms[o_e + q] = np.sqrt(sig[o_th + q] ** 2 + sig[o_x + q] ** 2 + sig[o_y + q] ** 2)
+            norms[o_tau + q] = np.sqrt(sig[o_t1 + q] ** 2 + sig[o_t2 + q] ** 2)
         if controller == ADAPTIVE:
             h = REFERENCE_SIZE + i * stride + THETA_HAT
-            acc[a + OUT_THETA_TILDE, k] = np.sqrt(
-                (y[h * LANES + k] - fleet.params[i, 0]) ** 2
-                + (y[(h + 1) * LANES + k] - fleet.params[i, 1]) ** 2
-                + (y[(h + 2) * LANES + k] - fleet.params[i, 2]) ** 2
-            )
+            o_m1, o_m2, o_c = _row(h), _row(h + 1), _row(h + 2)
+            m1, m2, c = fleet.params[i, 0], fleet.params[i, 1], fleet.params[i, 2]
+            for q in range(uint64(slots)):
+                norms[o_tilde + q] = np.sqrt((y[o_m1 + q] - m1) ** 2 + (y[o_m2 + q] - m2) ** 2 + (y[o_c + q] - c) ** 2)
+        for q in range(slots):
+            k = w.slot_lane[q]
+            norm = norms[q]
+            acc[a + OUT_FINAL_E, k] = norm
+            if w.slot_sample[q] == 0:
+                w.lane_float[LF_DISTANCE, k] = max(w.lane_float[LF_DISTANCE, k], norm)
+            if norm < tolerance:
+                if np.isnan(acc[a + OUT_SETTLE, k]):
+                    acc[a + OUT_SETTLE, k] = w.t_sample[q]
+            else:
+                acc[a + OUT_SETTLE, k] = np.nan
+            acc[a + OUT_PEAK_TAU, k] = max(acc[a + OUT_PEAK_TAU, k], norms[LANES + q])
+            if controller == ADAPTIVE:
+                acc[a + OUT_THETA_TILDE, k] = norms[2 * LANES + q]
     if states_out.shape[0] > 0:
-        run = w.lane_int[LI_RUN, k]
-        for j in range(y.size // LANES):
-            states_out[run, sample, j] = y[j * LANES + k]
+        for q in range(slots):
+            run = w.lane_int[LI_RUN, w.slot_lane[q]]
+            for j in range(y.size // LANES):
+                states_out[run, w.slot_sample[q], j] = y[j * LANES + q]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _flush_samples(fleet, w, slots, tolerance, states_out) -> None:
+    """The vector field at the ``slots`` interpolated samples, side by side, then each sample's
+    outcomes into its lane's accumulators, in the order the samples were queued (per lane, time
+    order)."""
+    if fleet.controller == KINEMATIC:  # the outcomes need only e: no vector field
+        _errors_lanes(fleet, w.y_sample, w.sig, 0, _width(slots))
+    else:
+        lanes_rhs(fleet, w.t_sample, w.y_sample, 0, w.dy_sample, 0, w.sig, w.scr, w.stack, 0, _width(slots))
+    _record_samples(fleet, w, slots, tolerance, states_out)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -1005,7 +1059,15 @@ def integrate_runs(
         scr=np.zeros(SCRATCH_ROWS * LANES),
         stack=np.zeros(2 * max(fleet.stack.shape[0], 1) * LANES),
         t_eval=np.zeros(LANES),
+        y_sample=np.zeros(n * LANES),
+        dy_sample=np.zeros(n * LANES),
+        t_sample=np.zeros(LANES),
+        x_sample=np.zeros(LANES),
+        slot_norms=np.zeros(3 * LANES),
+        slot_lane=np.zeros(LANES, dtype=np.int64),
+        slot_sample=np.zeros(LANES, dtype=np.int64),
         h=np.zeros(LANES),
+        h_rows=np.zeros(n * LANES),
         mask=np.zeros(LANES),
         sum5=np.zeros(LANES),
         sum3=np.zeros(LANES),
@@ -1014,7 +1076,7 @@ def integrate_runs(
         dot_acc=np.zeros(48 * LANES),
         column=np.zeros(n),
         acc=np.zeros((n_robots * OUTCOMES, LANES)),
-        lane_float=np.zeros((6, LANES)),
+        lane_float=np.zeros((5, LANES)),
         lane_int=np.zeros((8, LANES), dtype=np.int64),
     )
     lf, li = w.lane_float, w.lane_int
@@ -1071,16 +1133,18 @@ def integrate_runs(
         # The 12 stages of every active lane, in lockstep, and the 13th at the new state.
         for j in range(n):
             o = _row(j)
-            for k in range(uint64(active)):
-                stages[o + k] = f[o + k]
+            for k in range(uint64(LANES)):
+                w.h_rows[o + k] = w.h[k]
+        for q in range(uint64(n * LANES)):
+            stages[q] = f[q]
         _stages(fleet, w, 1, N_STAGES, n, active)
-        _combine(stages, n, N_STAGES, B, y, w.h, y_new, active)
+        _combine(stages, n, N_STAGES, B, y, w.h_rows, y_new)
         for k in range(active):
             w.t_eval[k] = lf[LF_T, k] + w.h[k]
-        lanes_rhs(fleet, w.t_eval, y_new, 0, stages, N_STAGES * n, w.sig, w.scr, w.stack, 0, active)
+        lanes_rhs(fleet, w.t_eval, y_new, 0, stages, N_STAGES * n, w.sig, w.scr, w.stack, 0, _width(active))
 
         # SciPy's error norm, then each lane's own accept/reject and next step size.
-        _error_sums(w, n, active, rtol, atol)
+        _error_sums(w, n, rtol, atol)
         any_sample = False
         for k in range(active):
             li[LI_NFEV, k] += N_STAGES
@@ -1122,39 +1186,40 @@ def integrate_runs(
             li[LI_FLAGS, k] = flags
 
         if any_sample:
-            # Dense output: three more stages, for all lanes at once, then one round of
-            # interpolation and vector field per output time that any lane passed in this step.
+            # Dense output: three more stages, for all lanes at once; then the output times the
+            # accepted lanes passed, queued a slot each (a lane's in time order) and evaluated
+            # LANES slots at a time.
             _stages(fleet, w, N_STAGES + 1, N_STAGES_EXTENDED, n, active)
-            _dense_output(w, n, active)
-            while True:
-                pending = False
-                for k in range(active):
-                    sample = li[LI_SAMPLE, k]
-                    if w.mask[k] != 0.0 and sample < n_out and t_out[sample] <= lf[LF_T_NEW, k]:
-                        pending = True
-                        li[LI_FLAGS, k] |= FLAG_SAMPLE
-                        w.t_eval[k] = t_out[sample]
-                        lf[LF_X, k] = (t_out[sample] - lf[LF_T, k]) / w.h[k]
-                    else:
-                        li[LI_FLAGS, k] &= ~FLAG_SAMPLE
-                        w.t_eval[k] = lf[LF_T, k]
-                        lf[LF_X, k] = 0.0
-                if not pending:
-                    break
-                _interpolate(w, n, active)
-                lanes_rhs(fleet, w.t_eval, w.y_stage, 0, stages, (N_STAGES + 1) * n, w.sig, w.scr, w.stack, 0, active)
-                for k in range(active):
-                    if li[LI_FLAGS, k] & FLAG_SAMPLE:
-                        sample = li[LI_SAMPLE, k]
-                        _record_sample(fleet, w, k, sample, tolerance, states_out)
-                        li[LI_SAMPLE, k] = sample + 1
+            _dense_output(w, n)
+            slots = 0
+            for k in range(active):
+                if w.mask[k] == 0.0:
+                    continue
+                t, t_new, h = lf[LF_T, k], lf[LF_T_NEW, k], w.h[k]
+                sample = li[LI_SAMPLE, k]
+                while sample < n_out and t_out[sample] <= t_new:
+                    first = slots
+                    while slots < LANES and sample < n_out and t_out[sample] <= t_new:
+                        w.x_sample[slots] = (t_out[sample] - t) / h
+                        w.t_sample[slots] = t_out[sample]
+                        w.slot_lane[slots] = k
+                        w.slot_sample[slots] = sample
+                        slots += 1
+                        sample += 1
+                    _interpolate_slots(w, n, k, first, slots - first)
+                    if slots == LANES:
+                        _flush_samples(fleet, w, slots, tolerance, states_out)
+                        slots = 0
+                li[LI_SAMPLE, k] = sample
+            if slots > 0:
+                _flush_samples(fleet, w, slots, tolerance, states_out)
 
         # Accepted lanes move on; a state past the bound stops its run (dop853.integrate's checks).
         mask = w.mask
         o_new = _row(N_STAGES * n)
         for j in range(n):
             o = _row(j)
-            for k in range(uint64(active)):
+            for k in range(uint64(LANES)):
                 accept = mask[k] != 0.0
                 y[o + k] = y_new[o + k] if accept else y[o + k]
                 f[o + k] = stages[o_new + o + k] if accept else f[o + k]
