@@ -91,25 +91,14 @@ def integrate(
     signals = np.empty((fleet.parents.size, SIGNAL_COLUMNS))
     K = np.empty((N_STAGES_EXTENDED, n))
     y = y0.copy()
-    y_new = np.empty(n)
-    y_stage = np.empty(n)
     f = np.empty(n)
     scale = np.empty(n)
-    err5 = np.empty(n)
-    err3 = np.empty(n)
-    combination = np.empty(n)
-    F = np.empty((INTERPOLATOR_POWER, n))
-    nfev = 0
-    accepted = 0
-    rejected = 0
-    sample = 0
-    n_out = t_out.size
+    y_stage = np.empty(n)
 
     fleet_rhs(t0, y, fleet, f, signals)
-    nfev += 1
     bad = _first_bad(f, np.inf)
     if bad >= 0:
-        return DIVERGED, t0, bad, sample, nfev, accepted, rejected
+        return DIVERGED, t0, bad, 0, 1, 0, 0
 
     # Initial step: Hairer, Norsett & Wanner, Sec. II.4, as in scipy.integrate._ivp.common.
     interval = abs(t_end - t0)
@@ -122,15 +111,49 @@ def integrate(
     for j in range(n):
         y_stage[j] = y[j] + h0 * f[j]
     fleet_rhs(t0 + h0, y_stage, fleet, K[1], signals)
-    nfev += 1
     d2 = _rms((K[1] - f) / scale) / h0
     if d1 <= 1e-15 and d2 <= 1e-15:
         h1 = max(1e-6, h0 * 1e-3)
     else:
         h1 = (0.01 / max(d1, d2)) ** (1.0 / 8.0)
     h_abs = min(100.0 * h0, h1, interval)
+    return advance(fleet, y, f, t0, h_abs, t_end, t_out, 0, rtol, atol, bound, max_steps, states_out, 2, 0, 0)
 
-    t = t0
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def advance(
+    fleet: FleetArrays,
+    y: np.ndarray,
+    f: np.ndarray,
+    t: float,
+    h_abs: float,
+    t_end: float,
+    t_out: np.ndarray,
+    sample: int,
+    rtol: float,
+    atol: float,
+    bound: float,
+    max_steps: int,
+    states_out: np.ndarray,
+    nfev: int,
+    accepted: int,
+    rejected: int,
+) -> tuple[int, float, int, int, int, int, int]:
+    """The step loop of :func:`integrate`, from the start of a step at ``(t, y)`` with ``f =
+    ẏ(t, y)`` and the next step ``h_abs``, output sample ``sample`` next and the counts so far
+    (the ensemble engine hands a run's last steps to it). ``y`` and ``f`` are updated in place."""
+    n = y.size
+    signals = np.empty((fleet.parents.size, SIGNAL_COLUMNS))
+    K = np.empty((N_STAGES_EXTENDED, n))
+    y_new = np.empty(n)
+    y_stage = np.empty(n)
+    scale = np.empty(n)
+    err5 = np.empty(n)
+    err3 = np.empty(n)
+    combination = np.empty(n)
+    F = np.empty((INTERPOLATOR_POWER, n))
+    n_out = t_out.size
+
     while t < t_end:
         if accepted >= max_steps:
             return TOO_MANY_STEPS, t, -1, sample, nfev, accepted, rejected

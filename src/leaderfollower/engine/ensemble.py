@@ -75,6 +75,7 @@ from leaderfollower.engine.dop853 import (
     B,
     C,
     D,
+    advance,
 )
 from leaderfollower.engine.results import SETTLE_TOLERANCE
 from leaderfollower.scenario.types import Solver
@@ -143,6 +144,12 @@ A compile-time constant of the kernels; Numba's cache is per CPU, and so is Open
 
 LANES = 16
 """Runs integrated side by side by one thread (a compile-time constant of the kernels)."""
+
+ALONE_BELOW = 5
+"""When fewer lanes than this are left and no run waits, each finishes alone in the scalar engine
+(:func:`leaderfollower.engine.dop853.advance`, the same steps): an attempt of the lane tables
+costs about as much for a few lanes as for all of them: measured best at 4 or fewer (adaptive
+study, 1.52x integrate against 1.13x at 2 or fewer and 1.52x at 8 or fewer)."""
 
 RUNNING = -1  # lane status while its run is under way (the others are dop853's codes)
 
@@ -1021,6 +1028,45 @@ def _flush_samples(fleet, w, slots, tolerance, states_out) -> None:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _finish_alone(fleet, w, k, t_out, t_end, rtol, atol, bound, max_steps, tolerance, states_out) -> None:
+    """Run lane ``k``'s remaining steps in the scalar engine, from the start of a step (the same
+    steps: the vector field and the sums are bit-equal), then its outcomes at the output times it
+    passed, through the sample slots."""
+    li, lf = w.lane_int, w.lane_float
+    n = w.y.size // LANES
+    y, f = np.empty(n), np.empty(n)
+    for j in range(n):
+        y[j] = w.y[j * LANES + k]
+        f[j] = w.f[j * LANES + k]
+    first = li[LI_SAMPLE, k]
+    states = np.empty((t_out.size, n))
+    status, t_stop, bad, samples, nfev, accepted, rejected = advance(
+        fleet, y, f, lf[LF_T, k], lf[LF_H_ABS, k], t_end, t_out, first, rtol, atol, bound, max_steps,
+        states, li[LI_NFEV, k], li[LI_ACCEPTED, k], li[LI_REJECTED, k],
+    )  # fmt: skip
+    slots = 0
+    for sample in range(first, samples):
+        for j in range(n):
+            w.y_sample[j * LANES + slots] = states[sample, j]
+        w.t_sample[slots] = t_out[sample]
+        w.slot_lane[slots] = k
+        w.slot_sample[slots] = sample
+        slots += 1
+        if slots == LANES:
+            _flush_samples(fleet, w, slots, tolerance, states_out)
+            slots = 0
+    if slots > 0:
+        _flush_samples(fleet, w, slots, tolerance, states_out)
+    li[LI_STATUS, k] = status
+    li[LI_BAD, k] = bad
+    li[LI_SAMPLE, k] = samples
+    li[LI_NFEV, k] = nfev
+    li[LI_ACCEPTED, k] = accepted
+    li[LI_REJECTED, k] = rejected
+    lf[LF_T, k] = t_stop
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def integrate_runs(
     fleet: FleetArrays,
     y0s: np.ndarray,
@@ -1096,7 +1142,9 @@ def integrate_runs(
             if li[LI_STATUS, k] == RUNNING:
                 flags = li[LI_FLAGS, k]
                 if flags & FLAG_FRESH:  # the start of a step (dop853.integrate's outer loop)
-                    if li[LI_ACCEPTED, k] >= max_steps:
+                    if active < ALONE_BELOW and next_run >= runs:
+                        _finish_alone(fleet, w, k, t_out, t_end, rtol, atol, bound, max_steps, tolerance, states_out)
+                    elif li[LI_ACCEPTED, k] >= max_steps:
                         li[LI_STATUS, k] = TOO_MANY_STEPS
                     else:
                         t = lf[LF_T, k]
@@ -1278,6 +1326,9 @@ def simulate_runs(
     """
     if not np.array_equal(fleet.velocity_map, np.tile(np.eye(2), (fleet.parents.size, 1, 1))):
         raise ValueError("the ensemble engine integrates the paper's body coordinates only (velocity_map = I)")
+    # The last runs finish in the scalar engine, whose signal evaluator works in fleet.stack: a
+    # workspace of this call's own, since threads call this with one fleet.
+    fleet = fleet._replace(stack=np.empty_like(fleet.stack))
     y0s = np.ascontiguousarray(y0s, dtype=float)
     times = np.ascontiguousarray(times, dtype=float)
     runs, n = y0s.shape
