@@ -80,7 +80,8 @@ def _lanes(fleet, t, states):
     times = np.zeros(L)
     times[:count] = t
     stack = np.zeros(2 * fleet.stack.shape[0] * L)
-    ensemble.lanes_rhs(fleet, times, y, 0, dy, 0, sig, np.zeros(ensemble.SCRATCH_ROWS * L), stack, 0, count)
+    scratch, known = np.zeros(ensemble.SCRATCH_ROWS * L), np.zeros(3 * fleet.stack.shape[0])
+    ensemble.lanes_rhs(fleet, times, y, 0, dy, 0, sig, scratch, stack, known, 0, count)
     return dy.reshape(n, L)[:, :count].T, sig.reshape(-1, ensemble.SIG_ROWS, L)[:, :, :count]
 
 
@@ -235,6 +236,21 @@ def test_outcomes_are_results_reduction_of_the_same_samples_at_any_tolerance(pap
         assert 0 < settled < 10 * len(scenario.robots)  # the tolerance decides something
 
 
+@pytest.mark.parametrize("case", ["kinematic", "adaptive"])
+def test_a_runs_outcomes_do_not_depend_on_the_runs_beside_it(case, paper):
+    """A run's outcomes are the same to the last bit in a full batch, among a few lanes, or alone
+    (where it finishes in the scalar engine): a study's numbers do not depend on how its runs were
+    batched (workers, chunks of a sweep)."""
+    scenario = CASES[case](paper)
+    y0s = _initial_states(scenario, 20)
+    fleet, times, solver = fleet_arrays(scenario), scenario.sample_times, scenario.solver
+    together = ensemble.simulate_runs(fleet, y0s, times, solver)
+    for subset in ([3], [0, 5, 9], list(range(8, 14))):
+        part = ensemble.simulate_runs(fleet, y0s[subset], times, solver)
+        for field in ("status", "accepted", "rejected", "final_e", "settle_time", "peak_tau", "final_theta_tilde"):
+            np.testing.assert_array_equal(getattr(part, field), getattr(together, field)[subset], err_msg=field)
+
+
 def test_diverging_and_step_limited_runs_stop_where_the_scalar_engine_stops(paper):
     base = _short(paper("paper-pe-dynamic"), duration=5.0)
     for solver in ({"divergence_bound": 20.0}, {"max_steps": 40}):
@@ -253,6 +269,8 @@ def test_diverging_and_step_limited_runs_stop_where_the_scalar_engine_stops(pape
 
 
 def test_montecarlo_rows_of_both_engines_agree(paper):
+    """Same steps, same vector field, same dense output and the same reduction: the rows of
+    ``runs.csv`` are the same to the last bit with either engine."""
     scenario = _short(paper("paper-pe-adaptive"), duration=3.0)
     scenario = dataclasses.replace(scenario, montecarlo=dataclasses.replace(scenario.montecarlo, runs=10))
     fast = montecarlo(scenario, workers=2, engine="ensemble")
@@ -261,7 +279,7 @@ def test_montecarlo_rows_of_both_engines_agree(paper):
     for a, b in zip(fast.rows, exact.rows, strict=True):
         assert (a["run"], a["status"], a["message"]) == (b["run"], b["status"], b["message"])
         for column in fast.columns[2:-1]:
-            assert a[column] == pytest.approx(b[column], rel=1e-6, nan_ok=True), column
+            np.testing.assert_equal(a[column], b[column], err_msg=column)  # to the last bit
     with pytest.raises(ValueError, match="unknown engine"):
         montecarlo(scenario, engine="fast")
 

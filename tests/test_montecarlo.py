@@ -68,8 +68,8 @@ def test_same_seed_gives_an_identical_table_whatever_the_threads(short, tmp_path
 
 
 def test_a_run_resimulated_alone_gives_the_outcome_it_had_in_the_batch(short, tmp_path):
-    # bit for bit with the one-run-at-a-time engine; the ensemble's agreement: tests/test_ensemble.py
-    study = montecarlo(short, workers=2, engine="compiled")
+    # bit for bit, with the ensemble engine (the default) as with the compiled one (tests/test_ensemble.py)
+    study = montecarlo(short, workers=2)
     study.write_csv(tmp_path / "runs.csv")
     rows = read_csv(tmp_path / "runs.csv")
     for k in (0, 4):

@@ -582,10 +582,10 @@ def build_parser() -> argparse.ArgumentParser:
     montecarlo.add_argument(
         "--engine",
         dest="study_engine",
-        choices=("compiled", "ensemble"),
-        default="compiled",
-        help="compiled: one run at a time, SciPy's steps exactly (default); ensemble: runs side by side in SIMD "
-        "lanes (see docs/performance.md)",
+        choices=("ensemble", "compiled"),
+        default="ensemble",
+        help="ensemble: runs side by side in SIMD lanes (default); compiled: one run at a time. The same steps "
+        "and rows either way (see docs/performance.md)",
     )
     montecarlo.set_defaults(handler=command_montecarlo)
 

@@ -220,7 +220,15 @@ def advance(
                 _stage_state(K, y, s, h, combination, y_stage)
                 fleet_rhs(t + C[s] * h, y_stage, fleet, K[s], signals)
             nfev += N_STAGES_EXTENDED - N_STAGES - 1
-            np.dot(D, K, F[3:])
+            # F[3:] = D @ K, summed stage by stage (the ensemble engine's order: a run's samples
+            # are then the same to the last bit whichever engine, or lane, integrates it)
+            for r in range(INTERPOLATOR_POWER - 3):
+                F[3 + r] = 0.0
+                for s in range(N_STAGES_EXTENDED):
+                    weight = D[r, s]
+                    if weight != 0.0:
+                        for j in range(n):
+                            F[3 + r, j] += weight * K[s, j]
             for j in range(n):
                 delta = y_new[j] - y[j]
                 F[0, j] = delta

@@ -211,24 +211,97 @@ def _row(r: int) -> np.uint64:
     return uint64(r * LANES)
 
 
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _binary(op: int, a: float, a_dot: float, b: float, b_dot: float) -> tuple[float, float]:
+    """A binary operation on dual numbers, as :func:`leaderfollower.signals.expressions.eval_signal`
+    forms it (value, rate)."""
+    if op == OP_ADD:
+        return a + b, a_dot + b_dot
+    if op == OP_SUB:
+        return a - b, a_dot - b_dot
+    if op == OP_MUL:
+        return a * b, a_dot * b + a * b_dot
+    return a / b, (a_dot * b - a * b_dot) / (b * b)
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _unary(op: int, arg: float, a: float, a_dot: float, consts) -> tuple[float, float]:
+    """A function of one dual number, as eval_signal forms it (value, rate)."""
+    if op == OP_SIN:
+        s, c = sincos(a)
+        return s, c * a_dot
+    if op == OP_COS:
+        s, c = sincos(a)
+        return c, -s * a_dot
+    if op == OP_NEG:
+        return -a, -a_dot
+    if op == OP_SQRT:
+        value = np.sqrt(a)
+        return value, a_dot / (2.0 * value)
+    if op == OP_POW:
+        c = consts[arg]
+        value = a**c
+        return value, 0.0 if c == 0.0 else c * a ** (c - 1.0) * a_dot
+    if op == OP_TAN:
+        cosine = np.cos(a)
+        return np.tan(a), a_dot / (cosine * cosine)
+    if op == OP_EXP:
+        value = np.exp(a)
+        return value, value * a_dot
+    if op == OP_LOG:
+        return np.log(a), a_dot / a
+    if op == OP_TANH:
+        value = np.tanh(a)
+        return value, (1.0 - value * value) * a_dot
+    if op == OP_ABS:
+        return abs(a), np.sign(a) * a_dot
+    return np.nan, np.nan  # unreachable: pack_signals validates every opcode
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _binary_rows(op, stack, va, da, vb, db, a_known, b_known, a, a_dot, b, b_dot, lo, hi) -> None:
+    """``_binary`` over lanes ``lo .. hi-1``; ``op`` is a constant at every call site, so that
+    the branches on it fold away and the loop vectorises."""
+    if b_known:
+        for k in range(uint64(lo), uint64(hi)):
+            stack[va + k], stack[da + k] = _binary(op, stack[va + k], stack[da + k], b, b_dot)
+    elif a_known:
+        for k in range(uint64(lo), uint64(hi)):
+            stack[va + k], stack[da + k] = _binary(op, a, a_dot, stack[vb + k], stack[db + k])
+    else:
+        for k in range(uint64(lo), uint64(hi)):
+            stack[va + k], stack[da + k] = _binary(op, stack[va + k], stack[da + k], stack[vb + k], stack[db + k])
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _unary_rows(op, arg, consts, stack, va, da, lo, hi) -> None:
+    """``_unary`` over lanes ``lo .. hi-1`` (``op`` constant at the vectorised call sites)."""
+    for k in range(uint64(lo), uint64(hi)):
+        stack[va + k], stack[da + k] = _unary(op, arg, stack[va + k], stack[da + k], consts)
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
-def _signal_lanes(ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, out, row_value, row_rate) -> None:
+def _signal_lanes(ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, known, out, row_value, row_rate) -> None:
     """Program ``index`` of the signal bank at each lane's time ``t[k]``, with its exact derivative
     (dual numbers, as :func:`leaderfollower.signals.expressions.eval_signal`), into rows
-    ``row_value`` and ``row_rate`` of ``out``. ``stack`` is a flat (2 * depth, LANES) workspace."""
+    ``row_value`` and ``row_rate`` of ``out``. ``stack`` is a flat (2 * depth, LANES) workspace.
+
+    Values that are the same in every lane (constants, and what is computed from constants alone)
+    stay scalars in ``known`` (flag, value, rate per stack level): no loop pushes them, and an
+    operation with one of them reads one row, not two. The arithmetic is eval_signal's throughout.
+    """
     sp = 0
     for q in range(start[index], start[index + 1]):
         op = ops[q, 0]
         arg = ops[q, 1]
-        if op == OP_CONST or op == OP_TIME or op == OP_SPLINE:
+        if op == OP_CONST:
+            known[3 * sp], known[3 * sp + 1], known[3 * sp + 2] = 1.0, consts[arg], 0.0
+            sp += 1
+        elif op == OP_TIME or op == OP_SPLINE:
+            known[3 * sp] = 0.0
             v0, d0 = _row(2 * sp), _row(2 * sp + 1)
             sp += 1
-            if op == OP_CONST:
-                value = consts[arg]
-                for k in range(uint64(lo), uint64(hi)):
-                    stack[v0 + k] = value
-                    stack[d0 + k] = 0.0
-            elif op == OP_TIME:
+            if op == OP_TIME:
                 for k in range(uint64(lo), uint64(hi)):
                     stack[v0 + k] = t[k]
                     stack[d0 + k] = 1.0
@@ -244,77 +317,43 @@ def _signal_lanes(ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, o
         elif op <= OP_DIV:
             sp -= 1
             va, da, vb, db = _row(2 * sp - 2), _row(2 * sp - 1), _row(2 * sp), _row(2 * sp + 1)
-            if op == OP_ADD:
-                for k in range(uint64(lo), uint64(hi)):
-                    stack[va + k] = stack[va + k] + stack[vb + k]
-                    stack[da + k] = stack[da + k] + stack[db + k]
-            elif op == OP_SUB:
-                for k in range(uint64(lo), uint64(hi)):
-                    stack[va + k] = stack[va + k] - stack[vb + k]
-                    stack[da + k] = stack[da + k] - stack[db + k]
-            elif op == OP_MUL:
-                for k in range(uint64(lo), uint64(hi)):
-                    a, a_dot, b, b_dot = stack[va + k], stack[da + k], stack[vb + k], stack[db + k]
-                    stack[va + k] = a * b
-                    stack[da + k] = a_dot * b + a * b_dot
+            a_known, b_known = known[3 * sp - 3] != 0.0, known[3 * sp] != 0.0
+            a, a_dot, b, b_dot = known[3 * sp - 2], known[3 * sp - 1], known[3 * sp + 1], known[3 * sp + 2]
+            if a_known and b_known:
+                known[3 * sp - 2], known[3 * sp - 1] = _binary(op, a, a_dot, b, b_dot)
             else:
-                for k in range(uint64(lo), uint64(hi)):
-                    a, a_dot, b, b_dot = stack[va + k], stack[da + k], stack[vb + k], stack[db + k]
-                    stack[va + k] = a / b
-                    stack[da + k] = (a_dot * b - a * b_dot) / (b * b)
+                known[3 * sp - 3] = 0.0
+                if op == OP_ADD:
+                    _binary_rows(OP_ADD, stack, va, da, vb, db, a_known, b_known, a, a_dot, b, b_dot, lo, hi)
+                elif op == OP_SUB:
+                    _binary_rows(OP_SUB, stack, va, da, vb, db, a_known, b_known, a, a_dot, b, b_dot, lo, hi)
+                elif op == OP_MUL:
+                    _binary_rows(OP_MUL, stack, va, da, vb, db, a_known, b_known, a, a_dot, b, b_dot, lo, hi)
+                else:
+                    _binary_rows(OP_DIV, stack, va, da, vb, db, a_known, b_known, a, a_dot, b, b_dot, lo, hi)
         else:
             va, da = _row(2 * sp - 2), _row(2 * sp - 1)
-            if op == OP_SIN:
-                for k in range(uint64(lo), uint64(hi)):
-                    s, c = sincos(stack[va + k])
-                    stack[da + k] = c * stack[da + k]
-                    stack[va + k] = s
+            if known[3 * sp - 3] != 0.0:
+                known[3 * sp - 2], known[3 * sp - 1] = _unary(op, arg, known[3 * sp - 2], known[3 * sp - 1], consts)
+            elif op == OP_SIN:  # vectorised
+                _unary_rows(OP_SIN, arg, consts, stack, va, da, lo, hi)
             elif op == OP_COS:
-                for k in range(uint64(lo), uint64(hi)):
-                    s, c = sincos(stack[va + k])
-                    stack[da + k] = -s * stack[da + k]
-                    stack[va + k] = c
+                _unary_rows(OP_COS, arg, consts, stack, va, da, lo, hi)
             elif op == OP_NEG:
-                for k in range(uint64(lo), uint64(hi)):
-                    stack[va + k] = -stack[va + k]
-                    stack[da + k] = -stack[da + k]
+                _unary_rows(OP_NEG, arg, consts, stack, va, da, lo, hi)
             elif op == OP_SQRT:
-                for k in range(uint64(lo), uint64(hi)):
-                    value = np.sqrt(stack[va + k])
-                    stack[da + k] = stack[da + k] / (2.0 * value)
-                    stack[va + k] = value
+                _unary_rows(OP_SQRT, arg, consts, stack, va, da, lo, hi)
             else:  # the rarer functions: libm, one lane at a time
-                for k in range(uint64(lo), uint64(hi)):
-                    a, a_dot = stack[va + k], stack[da + k]
-                    if op == OP_POW:
-                        c = consts[arg]
-                        value = a**c
-                        rate = 0.0 if c == 0.0 else c * a ** (c - 1.0) * a_dot
-                    elif op == OP_TAN:
-                        value = np.tan(a)
-                        cosine = np.cos(a)
-                        rate = a_dot / (cosine * cosine)
-                    elif op == OP_EXP:
-                        value = np.exp(a)
-                        rate = value * a_dot
-                    elif op == OP_LOG:
-                        value = np.log(a)
-                        rate = a_dot / a
-                    elif op == OP_TANH:
-                        value = np.tanh(a)
-                        rate = (1.0 - value * value) * a_dot
-                    elif op == OP_ABS:
-                        value = abs(a)
-                        rate = np.sign(a) * a_dot
-                    else:  # unreachable: pack_signals validates every opcode
-                        value = np.nan
-                        rate = np.nan
-                    stack[va + k] = value
-                    stack[da + k] = rate
+                _unary_rows(op, arg, consts, stack, va, da, lo, hi)
     o_value, o_rate = _row(row_value), _row(row_rate)
-    for k in range(uint64(lo), uint64(hi)):
-        out[o_value + k] = stack[k]
-        out[o_rate + k] = stack[uint64(LANES) + k]
+    if known[0] != 0.0:
+        for k in range(uint64(lo), uint64(hi)):
+            out[o_value + k] = known[1]
+            out[o_rate + k] = known[2]
+    else:
+        for k in range(uint64(lo), uint64(hi)):
+            out[o_value + k] = stack[k]
+            out[o_rate + k] = stack[uint64(LANES) + k]
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -532,19 +571,19 @@ def _errors_lanes(fleet: FleetArrays, y, sig, lo: int, hi: int) -> None:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def lanes_rhs(fleet: FleetArrays, t, y, y_row: int, dy, dy_row: int, sig, scr, stack, lo: int, hi: int) -> None:
+def lanes_rhs(fleet: FleetArrays, t, y, y_row: int, dy, dy_row: int, sig, scr, stack, known, lo: int, hi: int) -> None:
     """``ẏ`` of lanes ``lo .. hi-1``, each lane at its own time ``t[k]``.
 
     The state is rows ``y_row ...`` of the flat lane table ``y``, and ``ẏ`` goes to rows
     ``dy_row ...`` of ``dy``. Fills ``sig`` ((N + 1) * SIG_ROWS rows) with every robot's signals
-    and the reference's; ``scr`` (SCRATCH_ROWS rows) and ``stack`` are workspaces.
+    and the reference's; ``scr`` (SCRATCH_ROWS rows), ``stack`` and ``known`` (3 * depth) are
+    workspaces.
     """
     ops, consts, start, breaks, coeffs = fleet.ops, fleet.consts, fleet.start, fleet.breaks, fleet.coeffs
     n_robots = fleet.parents.size
     ref = n_robots * SIG_ROWS
-    _signal_lanes(ops, consts, start, SIGNAL_V, t, lo, hi, breaks, coeffs, stack, sig, ref + SIG_V, ref + SIG_AV)
-    _signal_lanes(ops, consts, start, SIGNAL_OMEGA, t, lo, hi, breaks, coeffs, stack, sig, ref + SIG_W, ref + SIG_AW)
-    _signal_lanes(ops, consts, start, SIGNAL_P, t, lo, hi, breaks, coeffs, stack, sig, ref + SIG_P, ref + SIG_P + 1)
+    for index, value, rate in ((SIGNAL_V, SIG_V, SIG_AV), (SIGNAL_OMEGA, SIG_W, SIG_AW), (SIGNAL_P, SIG_P, SIG_P + 1)):
+        _signal_lanes(ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, known, sig, ref + value, ref + rate)
     o_ref, o_y, o_dy = _row(ref), _row(y_row), _row(dy_row)
     for k in range(uint64(lo), uint64(hi)):  # the reference vehicle (1)
         sin_r, cos_r = sincos(y[o_y + _B_TH + k])
@@ -579,6 +618,7 @@ class Workspace(NamedTuple):
     sig: np.ndarray  # ((N + 1) SIG_ROWS rows)
     scr: np.ndarray  # (SCRATCH_ROWS rows)
     stack: np.ndarray  # (2 depth rows)
+    known: np.ndarray  # (3 depth,) the signal evaluator's values common to all lanes
     t_eval: np.ndarray  # (LANES,) time of each lane's current evaluation
     y_sample: np.ndarray  # (n rows) interpolated states at output times, a slot per column
     dy_sample: np.ndarray  # (n rows) their ẏ (not used; lanes_rhs writes it)
@@ -639,7 +679,7 @@ def _start_lane(fleet, w, k, run, y0s, t0, t_end, rtol, atol) -> None:
     for i in range(w.acc.shape[0] // OUTCOMES):
         w.acc[i * OUTCOMES + OUT_PEAK_TAU, k] = 0.0
     w.t_eval[k] = t0
-    lanes_rhs(fleet, w.t_eval, y, 0, f, 0, w.sig, w.scr, w.stack, k, k + 1)
+    lanes_rhs(fleet, w.t_eval, y, 0, f, 0, w.sig, w.scr, w.stack, w.known, k, k + 1)
     li[LI_NFEV, k] = 1
     bad = _first_bad_lane(f, 0, n, k, np.inf)
     if bad >= 0:
@@ -659,7 +699,7 @@ def _start_lane(fleet, w, k, run, y0s, t0, t_end, rtol, atol) -> None:
     for j in range(n):
         y_stage[j * LANES + k] = y[j * LANES + k] + h0 * f[j * LANES + k]
     w.t_eval[k] = t0 + h0
-    lanes_rhs(fleet, w.t_eval, y_stage, 0, stages, n, w.sig, w.scr, w.stack, k, k + 1)
+    lanes_rhs(fleet, w.t_eval, y_stage, 0, stages, n, w.sig, w.scr, w.stack, w.known, k, k + 1)
     li[LI_NFEV, k] = 2
     for j in range(n):
         column[j] = (stages[(n + j) * LANES + k] - f[j * LANES + k]) / (atol + abs(y[j * LANES + k]) * rtol)
@@ -897,7 +937,7 @@ def _stages(fleet, w, first, last, n, active) -> None:
         _combine(w.stages, n, s, A[s], w.y, w.h_rows, w.y_stage)
         for k in range(active):
             w.t_eval[k] = w.lane_float[LF_T, k] + C[s] * w.h[k]
-        lanes_rhs(fleet, w.t_eval, w.y_stage, 0, w.stages, s * n, w.sig, w.scr, w.stack, 0, _width(active))
+        lanes_rhs(fleet, w.t_eval, w.y_stage, 0, w.stages, s * n, w.sig, w.scr, w.stack, w.known, 0, _width(active))
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -1023,8 +1063,22 @@ def _flush_samples(fleet, w, slots, tolerance, states_out) -> None:
     if fleet.controller == KINEMATIC:  # the outcomes need only e: no vector field
         _errors_lanes(fleet, w.y_sample, w.sig, 0, _width(slots))
     else:
-        lanes_rhs(fleet, w.t_sample, w.y_sample, 0, w.dy_sample, 0, w.sig, w.scr, w.stack, 0, _width(slots))
+        lanes_rhs(fleet, w.t_sample, w.y_sample, 0, w.dy_sample, 0, w.sig, w.scr, w.stack, w.known, 0, _width(slots))
     _record_samples(fleet, w, slots, tolerance, states_out)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _record_initial(fleet, w, k, y0s, t_out, tolerance, states_out) -> None:
+    """The outcomes of lane ``k``'s run at its initial state, as its only sample (a run that stops
+    within its first step: the scalar engine's rule, engine.simulation.integrate_compiled)."""
+    run = w.lane_int[LI_RUN, k]
+    for j in range(y0s.shape[1]):
+        w.y_sample[j * LANES] = y0s[run, j]
+    w.t_sample[0] = t_out[0]
+    w.slot_lane[0] = k
+    w.slot_sample[0] = 0
+    _flush_samples(fleet, w, 1, tolerance, states_out)
+    w.lane_int[LI_SAMPLE, k] = 1
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -1104,6 +1158,7 @@ def integrate_runs(
         sig=np.zeros((n_robots + 1) * SIG_ROWS * LANES),
         scr=np.zeros(SCRATCH_ROWS * LANES),
         stack=np.zeros(2 * max(fleet.stack.shape[0], 1) * LANES),
+        known=np.zeros(3 * max(fleet.stack.shape[0], 1)),
         t_eval=np.zeros(LANES),
         y_sample=np.zeros(n * LANES),
         dy_sample=np.zeros(n * LANES),
@@ -1165,6 +1220,8 @@ def integrate_runs(
                         lf[LF_H_ABS, k] = abs(t_new - t)
                         li[LI_FLAGS, k] = flags & FLAG_REJECTED
             if li[LI_STATUS, k] != RUNNING:
+                if li[LI_SAMPLE, k] == 0:  # stopped within its first step: y0 is its sample at t_out[0]
+                    _record_initial(fleet, w, k, y0s, t_out, tolerance, states_out)
                 _retire_lane(w, k, out_int, out_float, out_robot)
                 if next_run < runs:
                     _start_lane(fleet, w, k, next_run, y0s, t0, t_end, rtol, atol)
@@ -1189,7 +1246,7 @@ def integrate_runs(
         _combine(stages, n, N_STAGES, B, y, w.h_rows, y_new)
         for k in range(active):
             w.t_eval[k] = lf[LF_T, k] + w.h[k]
-        lanes_rhs(fleet, w.t_eval, y_new, 0, stages, N_STAGES * n, w.sig, w.scr, w.stack, 0, _width(active))
+        lanes_rhs(fleet, w.t_eval, y_new, 0, stages, N_STAGES * n, w.sig, w.scr, w.stack, w.known, 0, _width(active))
 
         # SciPy's error norm, then each lane's own accept/reject and next step size.
         _error_sums(w, n, rtol, atol)

@@ -3,7 +3,8 @@
 Run ``k`` of a study with seed ``s`` draws its initial poses from ``numpy.random.default_rng([s, k])``,
 so every run is reproducible on its own: :func:`run_scenario` rebuilds the scenario of one run, and
 ``simulate(run_scenario(...))`` gives the same outcome as the batch. Runs are independent adaptive
-integrations (no lockstep), spread over threads: the compiled engine releases the GIL.
+integrations (each its own steps), side by side in SIMD lanes (:mod:`leaderfollower.engine.ensemble`)
+and spread over threads: the engines release the GIL.
 """
 
 from __future__ import annotations
@@ -160,7 +161,7 @@ class _RunContext:
     """What every run of a study shares (fleet arrays, layout, nominal state); ``row`` is
     thread-safe: each run gets its own signal workspace."""
 
-    def __init__(self, scenario: Scenario, spec: MonteCarlo, engine: str = "compiled") -> None:
+    def __init__(self, scenario: Scenario, spec: MonteCarlo, engine: str = "ensemble") -> None:
         self.scenario = scenario
         self.spec = spec
         self.engine = engine if ensemble_supports(scenario) else "compiled"
@@ -299,7 +300,7 @@ def montecarlo(
     settle_tolerance: float | None = None,
     on_row: Callable[[dict[str, Any]], bool | None] | None = None,
     stop_signals: tuple[int, ...] = (signal.SIGINT,),
-    engine: str = "compiled",
+    engine: str = "ensemble",
 ) -> Study:
     """Simulate ``runs`` runs of ``scenario`` from random initial poses and tabulate their outcome.
 
@@ -313,9 +314,10 @@ def montecarlo(
     stops the study: the runs under way finish, and every finished run is returned, with
     ``interrupted=True`` and ``stop_signal`` the signal's number.
 
-    ``engine`` is one of STUDY_ENGINES: ``compiled`` (one run at a time, SciPy's steps exactly) or
-    ``ensemble`` (runs side by side in SIMD lanes, see :mod:`leaderfollower.engine.ensemble`; it
-    falls back to one run at a time where it does not apply, see :func:`ensemble_supports`).
+    ``engine`` is one of STUDY_ENGINES: ``ensemble`` (the default: runs side by side in SIMD lanes,
+    see :mod:`leaderfollower.engine.ensemble`; it falls back to one run at a time where it does not
+    apply, see :func:`ensemble_supports`) or ``compiled`` (one run at a time). Both take SciPy's
+    steps exactly and give the same rows to the last bit.
 
     Returns a :class:`Study`: its ``rows`` (one dict per finished run, the columns of
     ``runs.csv``), ``summary()`` (the content of ``summary.json``), ``converged()`` and

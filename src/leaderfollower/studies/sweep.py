@@ -285,8 +285,7 @@ def run_chunk(data: Mapping[str, Any], base_dir: str, point: int, start: int, st
     """The rows of runs ``start .. stop - 1`` of one point (a Dask task: plain data in and out)."""
     scenario = build_point(data, base_dir, f"point {point}")
     spec = scenario.montecarlo
-    context = _RunContext(scenario, spec)
-    return [context.row(run) for run in range(start, stop)]
+    return _RunContext(scenario, spec).rows(range(start, stop))
 
 
 def part_path(out: Path, chunk: int) -> Path:
