@@ -185,9 +185,11 @@ def _hash_fd(fd: int) -> tuple[str, int]:
 
 def _write_at(dir_fd: int, name: str, write: Callable[[BinaryIO], None]) -> tuple[str, int]:
     """Write ``name`` in the folder ``dir_fd`` atomically; returns its SHA-256 and size."""
-    fd, temp = _temp_file(dir_fd, name)
-    try:
-        with deferred_signals():
+    # Ctrl-C is held from before the temporary file exists until it is in place or gone: a signal
+    # between its creation and the reach of the cleanup would leave it behind.
+    with deferred_signals():
+        fd, temp = _temp_file(dir_fd, name)
+        try:
             with open(fd, "w+b", closefd=False) as stream:
                 write(stream)
                 stream.flush()
@@ -199,13 +201,13 @@ def _write_at(dir_fd: int, name: str, write: Callable[[BinaryIO], None]) -> tupl
             os.replace(temp, name, src_dir_fd=dir_fd, dst_dir_fd=dir_fd)
             temp = ""
             _fsync_dir(dir_fd)
-        return digest
-    finally:
-        if fd >= 0:
-            os.close(fd)
-        if temp:
-            with contextlib.suppress(OSError):
-                os.unlink(temp, dir_fd=dir_fd)
+            return digest
+        finally:
+            if fd >= 0:
+                os.close(fd)
+            if temp:
+                with contextlib.suppress(OSError):
+                    os.unlink(temp, dir_fd=dir_fd)
 
 
 def _check_replaceable(dir_fd: int, name: str) -> None:

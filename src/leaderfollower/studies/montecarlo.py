@@ -282,11 +282,12 @@ def ensemble_supports(scenario: Scenario) -> bool:
 def batches(runs: int, workers: int, engine: str) -> Iterator[range]:
     """Run ids in the batches handed to threads, lazily (a study may ask for 10^9 runs): one run
     each for the compiled engine; for the ensemble, a few lanes' worth (refills keep its lanes
-    full), about two batches per thread."""
+    full; the last runs of a batch finish in the scalar engine), about two batches per thread and
+    at most 4 LANES runs: a study stops on Ctrl-C once its batches under way are done."""
     if engine != "ensemble":
         size = 1
     else:
-        size = min(16 * ensemble.LANES, max(2 * ensemble.LANES, math.ceil(runs / (2 * workers))))
+        size = min(4 * ensemble.LANES, max(ensemble.LANES, math.ceil(runs / (2 * workers))))
     return (range(start, min(start + size, runs)) for start in range(0, runs, size))
 
 
