@@ -11,21 +11,20 @@ vector field computes all lanes at once and LLVM turns the lane loop into vector
   in attempts, not in time: no run takes a step it would not take alone. The stage sums and
   error norms are those of OpenBLAS's ``dgemv`` and ``ddot`` to the last bit (:func:`_gemv_lanes`,
   :func:`_ddot_lanes`: their summation order, with fused multiply-adds), and the vector field is
-  bit-equal to ``fleet_rhs`` (``EXACT_TRIG``), so every run takes exactly the accepted and
-  rejected steps of dop853.integrate.
+  bit-equal to ``fleet_rhs`` (one ``sincos`` for both, :mod:`leaderfollower.signals.trig`), so
+  every run takes exactly the accepted and rejected steps of dop853.integrate.
 - **Refill and compaction.** A finished lane takes the next run of the batch; when none is left,
   the last active lane moves into the gap, so the active lanes are always ``0 .. active-1`` and
-  no lane computes while masked.
+  no lane computes while masked. The last few runs (``ALONE_BELOW``) finish in the scalar engine.
 - **Branch-free vector field.** The paper's closed loop (:mod:`leaderfollower.core.closedloop`)
   written per lane: the series of ``sinc`` (10) near 0, the dead zone of ``F`` (12) and
-  ``|e| = 0`` in ``d|e|/dt`` are selects between two finite values. ``sin``/``cos`` are libm's,
-  in a loop of their own, so the main loop body has no calls and no branches (with
-  ``EXACT_TRIG = False``, :func:`leaderfollower.engine._sincos.sincos`, vectorised too).
-- **Outcomes inside the loop.** At each output time the lane's state is interpolated (DOP853's
-  dense output), the vector field gives its errors and torques, and the final ``|e|``, settling
-  time, peak ``|τ|`` and final ``|Θ̃|`` are accumulated exactly as
-  :func:`leaderfollower.engine.results.outcome` computes them from stored samples; no trajectory
-  is stored.
+  ``|e| = 0`` in ``d|e|/dt`` are selects between two finite values; ``sincos`` is branch-free
+  arithmetic too, so the loop bodies have no calls and no branches.
+- **Outcomes inside the loop.** The output times a step passed are queued in slots, LANES at a
+  time: each slot's state is interpolated (DOP853's dense output), the vector field gives its
+  errors and torques, and the final ``|e|``, settling time, peak ``|τ|`` and final ``|Θ̃|`` are
+  accumulated exactly as :func:`leaderfollower.engine.results.outcome` computes them from stored
+  samples; no trajectory is stored. A study's rows are the compiled engine's to the last bit.
 
 Compiled with ``cache=True``: later processes load the machine code (tests/test_ensemble.py
 checks that the lane loop of the compiled kernel holds vector instructions).
