@@ -80,7 +80,8 @@ def _lanes(fleet, t, states):
     times = np.zeros(L)
     times[:count] = t
     stack = np.zeros(2 * fleet.stack.shape[0] * L)
-    ensemble.lanes_rhs(fleet, times, y, 0, dy, 0, sig, np.zeros(ensemble.SCRATCH_ROWS * L), stack, 0, count)
+    scratch, known = np.zeros(ensemble.SCRATCH_ROWS * L), np.zeros(3 * fleet.stack.shape[0])
+    ensemble.lanes_rhs(fleet, times, y, 0, dy, 0, sig, scratch, stack, known, 0, count)
     return dy.reshape(n, L)[:, :count].T, sig.reshape(-1, ensemble.SIG_ROWS, L)[:, :, :count]
 
 
@@ -117,9 +118,7 @@ def test_lanes_vector_field_agrees_with_fleet_rhs(controller, reference, paper):
     for k in range(L):
         expected = np.empty(y0.size)
         fleet_rhs(times[k], states[k], fleet, expected, expected_signals)
-        if ensemble.EXACT_TRIG:  # libm's sin and cos, the same operations in the same order
-            np.testing.assert_array_equal(dy[k], expected)
-        np.testing.assert_allclose(dy[k], expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+        np.testing.assert_array_equal(dy[k], expected)  # the same operations in the same order
         rows = sig[:-1, :, k]
         scale = np.abs(expected_signals).max()
         for mine, theirs in (
@@ -138,15 +137,11 @@ CASES = {
 }
 
 
-# Share of runs with the scalar engine's step counts, by case: all of them, since the lanes' vector
-# field is bit-equal to fleet_rhs (libm's sin and cos) and their stage sums and error norms are
-# OpenBLAS's dgemv and ddot to the last bit. With the polynomial sin/cos (EXACT_TRIG = False) a
-# rounding difference flips an accept decision in the ill-conditioned adaptive runs (torques of
-# 1e3-1e5 N m, estimates oscillating at hundreds of rad/s, up to 1e5 steps in 3 s): measured 14 and
-# 16 runs of 20. See docs/performance.md.
-SAME_STEPS = {"kinematic": 1.0, "dynamic": 1.0, "adaptive": 1.0, "random-tree": 1.0}
-if not ensemble.EXACT_TRIG:
-    SAME_STEPS.update(adaptive=0.6, **{"random-tree": 0.7})
+# Every run takes the scalar engine's step counts, since the lanes' vector
+# field is bit-equal to fleet_rhs (one sincos, signals.trig, for both) and their stage sums and error
+# norms are OpenBLAS's dgemv and ddot to the last bit. With libm's sin and cos in fleet_rhs and a
+# polynomial in the lanes, a rounding difference flipped accept decisions in the ill-conditioned
+# adaptive runs (torques of 1e3-1e5 N m, up to 1e5 steps in 3 s): 14 and 16 runs of 20 agreed.
 
 
 @pytest.mark.parametrize("case", list(CASES))
@@ -163,7 +158,7 @@ def test_ensemble_takes_the_scalar_engines_steps_and_gives_its_outcomes(case, pa
     same_steps = [
         (done.accepted[r], done.rejected[r]) == (status[5], status[6]) for r, (status, _) in enumerate(scalar)
     ]
-    assert np.mean(same_steps) >= SAME_STEPS[case]
+    assert np.all(same_steps)
     for r, (status, states) in enumerate(scalar):
         assert done.status[r] == status[0] == dop853.FINISHED
         assert done.samples[r] == status[3] == times.size
@@ -210,12 +205,12 @@ def test_lane_sums_are_openblas_dgemv_and_ddot_to_the_last_bit():
         for count, w in cases:
             w = np.ascontiguousarray(w, dtype=float)
             out = np.zeros(n * L)
-            ensemble._gemv_lanes(flat, n, count, w, out, L)
+            ensemble._gemv_lanes(flat, n, count, w, out)
             expected = np.stack([_blas_reference(stages[:count, k, :], count, w) for k in range(L)], axis=1)
             np.testing.assert_array_equal(out.reshape(n, L), expected)
         x = rng.normal(size=(n, L)) * 10.0 ** rng.uniform(-3, 3, size=(n, 1))
         out = np.zeros(L)
-        ensemble._ddot_lanes(np.ascontiguousarray(x).ravel(), n, out, L, np.zeros(48 * L))
+        ensemble._ddot_lanes(np.ascontiguousarray(x).ravel(), n, out, np.zeros(48 * L))
         expected = np.array([_blas_dot(np.ascontiguousarray(x[:, k])) for k in range(L)])
         np.testing.assert_array_equal(out, expected)
         np.testing.assert_array_equal([ensemble._ddot(np.ascontiguousarray(x[:, k])) for k in range(L)], expected)
@@ -241,6 +236,21 @@ def test_outcomes_are_results_reduction_of_the_same_samples_at_any_tolerance(pap
         assert 0 < settled < 10 * len(scenario.robots)  # the tolerance decides something
 
 
+@pytest.mark.parametrize("case", ["kinematic", "adaptive"])
+def test_a_runs_outcomes_do_not_depend_on_the_runs_beside_it(case, paper):
+    """A run's outcomes are the same to the last bit in a full batch, among a few lanes, or alone
+    (where it finishes in the scalar engine): a study's numbers do not depend on how its runs were
+    batched (workers, chunks of a sweep)."""
+    scenario = CASES[case](paper)
+    y0s = _initial_states(scenario, 20)
+    fleet, times, solver = fleet_arrays(scenario), scenario.sample_times, scenario.solver
+    together = ensemble.simulate_runs(fleet, y0s, times, solver)
+    for subset in ([3], [0, 5, 9], list(range(8, 14))):
+        part = ensemble.simulate_runs(fleet, y0s[subset], times, solver)
+        for field in ("status", "accepted", "rejected", "final_e", "settle_time", "peak_tau", "final_theta_tilde"):
+            np.testing.assert_array_equal(getattr(part, field), getattr(together, field)[subset], err_msg=field)
+
+
 def test_diverging_and_step_limited_runs_stop_where_the_scalar_engine_stops(paper):
     base = _short(paper("paper-pe-dynamic"), duration=5.0)
     for solver in ({"divergence_bound": 20.0}, {"max_steps": 40}):
@@ -259,6 +269,8 @@ def test_diverging_and_step_limited_runs_stop_where_the_scalar_engine_stops(pape
 
 
 def test_montecarlo_rows_of_both_engines_agree(paper):
+    """Same steps, same vector field, same dense output and the same reduction: the rows of
+    ``runs.csv`` are the same to the last bit with either engine."""
     scenario = _short(paper("paper-pe-adaptive"), duration=3.0)
     scenario = dataclasses.replace(scenario, montecarlo=dataclasses.replace(scenario.montecarlo, runs=10))
     fast = montecarlo(scenario, workers=2, engine="ensemble")
@@ -267,10 +279,7 @@ def test_montecarlo_rows_of_both_engines_agree(paper):
     for a, b in zip(fast.rows, exact.rows, strict=True):
         assert (a["run"], a["status"], a["message"]) == (b["run"], b["status"], b["message"])
         for column in fast.columns[2:-1]:
-            # with the polynomial sin/cos, the adaptive loop's peak torques and estimates only to
-            # 1e-3 where a rounding difference changed a step (see SAME_STEPS)
-            loose = not ensemble.EXACT_TRIG and column.endswith(("peak_tau", "final_theta_tilde", "settle_time"))
-            assert a[column] == pytest.approx(b[column], rel=1e-3 if loose else 1e-6, nan_ok=True), column
+            np.testing.assert_equal(a[column], b[column], err_msg=column)  # to the last bit
     with pytest.raises(ValueError, match="unknown engine"):
         montecarlo(scenario, engine="fast")
 

@@ -11,21 +11,20 @@ vector field computes all lanes at once and LLVM turns the lane loop into vector
   in attempts, not in time: no run takes a step it would not take alone. The stage sums and
   error norms are those of OpenBLAS's ``dgemv`` and ``ddot`` to the last bit (:func:`_gemv_lanes`,
   :func:`_ddot_lanes`: their summation order, with fused multiply-adds), and the vector field is
-  bit-equal to ``fleet_rhs`` (``EXACT_TRIG``), so every run takes exactly the accepted and
-  rejected steps of dop853.integrate.
+  bit-equal to ``fleet_rhs`` (one ``sincos`` for both, :mod:`leaderfollower.signals.trig`), so
+  every run takes exactly the accepted and rejected steps of dop853.integrate.
 - **Refill and compaction.** A finished lane takes the next run of the batch; when none is left,
   the last active lane moves into the gap, so the active lanes are always ``0 .. active-1`` and
-  no lane computes while masked.
+  no lane computes while masked. The last few runs (``ALONE_BELOW``) finish in the scalar engine.
 - **Branch-free vector field.** The paper's closed loop (:mod:`leaderfollower.core.closedloop`)
   written per lane: the series of ``sinc`` (10) near 0, the dead zone of ``F`` (12) and
-  ``|e| = 0`` in ``d|e|/dt`` are selects between two finite values. ``sin``/``cos`` are libm's,
-  in a loop of their own, so the main loop body has no calls and no branches (with
-  ``EXACT_TRIG = False``, :func:`leaderfollower.engine._sincos.sincos`, vectorised too).
-- **Outcomes inside the loop.** At each output time the lane's state is interpolated (DOP853's
-  dense output), the vector field gives its errors and torques, and the final ``|e|``, settling
-  time, peak ``|τ|`` and final ``|Θ̃|`` are accumulated exactly as
-  :func:`leaderfollower.engine.results.outcome` computes them from stored samples; no trajectory
-  is stored.
+  ``|e| = 0`` in ``d|e|/dt`` are selects between two finite values; ``sincos`` is branch-free
+  arithmetic too, so the loop bodies have no calls and no branches.
+- **Outcomes inside the loop.** The output times a step passed are queued in slots, LANES at a
+  time: each slot's state is interpolated (DOP853's dense output), the vector field gives its
+  errors and torques, and the final ``|e|``, settling time, peak ``|τ|`` and final ``|Θ̃|`` are
+  accumulated exactly as :func:`leaderfollower.engine.results.outcome` computes them from stored
+  samples; no trajectory is stored. A study's rows are the compiled engine's to the last bit.
 
 Compiled with ``cache=True``: later processes load the machine code (tests/test_ensemble.py
 checks that the lane loop of the compiled kernel holds vector instructions).
@@ -57,7 +56,6 @@ from leaderfollower.core.layout import (
     X,
     Y,
 )
-from leaderfollower.engine._sincos import libm_sincos, sincos
 from leaderfollower.engine.dop853 import DIVERGED as DIVERGED
 from leaderfollower.engine.dop853 import (
     E3,
@@ -76,6 +74,7 @@ from leaderfollower.engine.dop853 import (
     B,
     C,
     D,
+    advance,
 )
 from leaderfollower.engine.results import SETTLE_TOLERANCE
 from leaderfollower.scenario.types import Solver
@@ -99,6 +98,7 @@ from leaderfollower.signals.expressions import (
     OP_TIME,
 )
 from leaderfollower.signals.reference import SIGNAL_OMEGA, SIGNAL_P, SIGNAL_V
+from leaderfollower.signals.trig import sincos
 
 
 @intrinsic
@@ -144,15 +144,11 @@ A compile-time constant of the kernels; Numba's cache is per CPU, and so is Open
 LANES = 16
 """Runs integrated side by side by one thread (a compile-time constant of the kernels)."""
 
-EXACT_TRIG = True
-"""``sin`` and ``cos`` from libm, as :func:`leaderfollower.core.closedloop.fleet_rhs` computes them:
-every lane's vector field is then bit-equal to the scalar engine's, and with the stage sums in
-OpenBLAS's order every run takes dop853.integrate's steps exactly. ``False``: the vectorisable
-polynomial of :mod:`leaderfollower.engine._sincos` (within 2 ulp), faster, but in ill-conditioned
-runs a rounding difference then flips an accept decision (docs/performance.md has both measured).
-A compile-time constant: changing it recompiles the kernels."""
-
-_lane_sincos = libm_sincos if EXACT_TRIG else sincos
+ALONE_BELOW = 5
+"""When fewer lanes than this are left and no run waits, each finishes alone in the scalar engine
+(:func:`leaderfollower.engine.dop853.advance`, the same steps): an attempt of the lane tables
+costs about as much for a few lanes as for all of them: measured best at 4 or fewer (adaptive
+study, 1.52x integrate against 1.13x at 2 or fewer and 1.52x at 8 or fewer)."""
 
 RUNNING = -1  # lane status while its run is under way (the others are dop853's codes)
 
@@ -214,24 +210,97 @@ def _row(r: int) -> np.uint64:
     return uint64(r * LANES)
 
 
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _binary(op: int, a: float, a_dot: float, b: float, b_dot: float) -> tuple[float, float]:
+    """A binary operation on dual numbers, as :func:`leaderfollower.signals.expressions.eval_signal`
+    forms it (value, rate)."""
+    if op == OP_ADD:
+        return a + b, a_dot + b_dot
+    if op == OP_SUB:
+        return a - b, a_dot - b_dot
+    if op == OP_MUL:
+        return a * b, a_dot * b + a * b_dot
+    return a / b, (a_dot * b - a * b_dot) / (b * b)
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _unary(op: int, arg: float, a: float, a_dot: float, consts) -> tuple[float, float]:
+    """A function of one dual number, as eval_signal forms it (value, rate)."""
+    if op == OP_SIN:
+        s, c = sincos(a)
+        return s, c * a_dot
+    if op == OP_COS:
+        s, c = sincos(a)
+        return c, -s * a_dot
+    if op == OP_NEG:
+        return -a, -a_dot
+    if op == OP_SQRT:
+        value = np.sqrt(a)
+        return value, a_dot / (2.0 * value)
+    if op == OP_POW:
+        c = consts[arg]
+        value = a**c
+        return value, 0.0 if c == 0.0 else c * a ** (c - 1.0) * a_dot
+    if op == OP_TAN:
+        cosine = np.cos(a)
+        return np.tan(a), a_dot / (cosine * cosine)
+    if op == OP_EXP:
+        value = np.exp(a)
+        return value, value * a_dot
+    if op == OP_LOG:
+        return np.log(a), a_dot / a
+    if op == OP_TANH:
+        value = np.tanh(a)
+        return value, (1.0 - value * value) * a_dot
+    if op == OP_ABS:
+        return abs(a), np.sign(a) * a_dot
+    return np.nan, np.nan  # unreachable: pack_signals validates every opcode
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _binary_rows(op, stack, va, da, vb, db, a_known, b_known, a, a_dot, b, b_dot, lo, hi) -> None:
+    """``_binary`` over lanes ``lo .. hi-1``; ``op`` is a constant at every call site, so that
+    the branches on it fold away and the loop vectorises."""
+    if b_known:
+        for k in range(uint64(lo), uint64(hi)):
+            stack[va + k], stack[da + k] = _binary(op, stack[va + k], stack[da + k], b, b_dot)
+    elif a_known:
+        for k in range(uint64(lo), uint64(hi)):
+            stack[va + k], stack[da + k] = _binary(op, a, a_dot, stack[vb + k], stack[db + k])
+    else:
+        for k in range(uint64(lo), uint64(hi)):
+            stack[va + k], stack[da + k] = _binary(op, stack[va + k], stack[da + k], stack[vb + k], stack[db + k])
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _unary_rows(op, arg, consts, stack, va, da, lo, hi) -> None:
+    """``_unary`` over lanes ``lo .. hi-1`` (``op`` constant at the vectorised call sites)."""
+    for k in range(uint64(lo), uint64(hi)):
+        stack[va + k], stack[da + k] = _unary(op, arg, stack[va + k], stack[da + k], consts)
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
-def _signal_lanes(ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, out, row_value, row_rate) -> None:
+def _signal_lanes(ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, known, out, row_value, row_rate) -> None:
     """Program ``index`` of the signal bank at each lane's time ``t[k]``, with its exact derivative
     (dual numbers, as :func:`leaderfollower.signals.expressions.eval_signal`), into rows
-    ``row_value`` and ``row_rate`` of ``out``. ``stack`` is a flat (2 * depth, LANES) workspace."""
+    ``row_value`` and ``row_rate`` of ``out``. ``stack`` is a flat (2 * depth, LANES) workspace.
+
+    Values that are the same in every lane (constants, and what is computed from constants alone)
+    stay scalars in ``known`` (flag, value, rate per stack level): no loop pushes them, and an
+    operation with one of them reads one row, not two. The arithmetic is eval_signal's throughout.
+    """
     sp = 0
     for q in range(start[index], start[index + 1]):
         op = ops[q, 0]
         arg = ops[q, 1]
-        if op == OP_CONST or op == OP_TIME or op == OP_SPLINE:
+        if op == OP_CONST:
+            known[3 * sp], known[3 * sp + 1], known[3 * sp + 2] = 1.0, consts[arg], 0.0
+            sp += 1
+        elif op == OP_TIME or op == OP_SPLINE:
+            known[3 * sp] = 0.0
             v0, d0 = _row(2 * sp), _row(2 * sp + 1)
             sp += 1
-            if op == OP_CONST:
-                value = consts[arg]
-                for k in range(uint64(lo), uint64(hi)):
-                    stack[v0 + k] = value
-                    stack[d0 + k] = 0.0
-            elif op == OP_TIME:
+            if op == OP_TIME:
                 for k in range(uint64(lo), uint64(hi)):
                     stack[v0 + k] = t[k]
                     stack[d0 + k] = 1.0
@@ -247,77 +316,43 @@ def _signal_lanes(ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, o
         elif op <= OP_DIV:
             sp -= 1
             va, da, vb, db = _row(2 * sp - 2), _row(2 * sp - 1), _row(2 * sp), _row(2 * sp + 1)
-            if op == OP_ADD:
-                for k in range(uint64(lo), uint64(hi)):
-                    stack[va + k] = stack[va + k] + stack[vb + k]
-                    stack[da + k] = stack[da + k] + stack[db + k]
-            elif op == OP_SUB:
-                for k in range(uint64(lo), uint64(hi)):
-                    stack[va + k] = stack[va + k] - stack[vb + k]
-                    stack[da + k] = stack[da + k] - stack[db + k]
-            elif op == OP_MUL:
-                for k in range(uint64(lo), uint64(hi)):
-                    a, a_dot, b, b_dot = stack[va + k], stack[da + k], stack[vb + k], stack[db + k]
-                    stack[va + k] = a * b
-                    stack[da + k] = a_dot * b + a * b_dot
+            a_known, b_known = known[3 * sp - 3] != 0.0, known[3 * sp] != 0.0
+            a, a_dot, b, b_dot = known[3 * sp - 2], known[3 * sp - 1], known[3 * sp + 1], known[3 * sp + 2]
+            if a_known and b_known:
+                known[3 * sp - 2], known[3 * sp - 1] = _binary(op, a, a_dot, b, b_dot)
             else:
-                for k in range(uint64(lo), uint64(hi)):
-                    a, a_dot, b, b_dot = stack[va + k], stack[da + k], stack[vb + k], stack[db + k]
-                    stack[va + k] = a / b
-                    stack[da + k] = (a_dot * b - a * b_dot) / (b * b)
+                known[3 * sp - 3] = 0.0
+                if op == OP_ADD:
+                    _binary_rows(OP_ADD, stack, va, da, vb, db, a_known, b_known, a, a_dot, b, b_dot, lo, hi)
+                elif op == OP_SUB:
+                    _binary_rows(OP_SUB, stack, va, da, vb, db, a_known, b_known, a, a_dot, b, b_dot, lo, hi)
+                elif op == OP_MUL:
+                    _binary_rows(OP_MUL, stack, va, da, vb, db, a_known, b_known, a, a_dot, b, b_dot, lo, hi)
+                else:
+                    _binary_rows(OP_DIV, stack, va, da, vb, db, a_known, b_known, a, a_dot, b, b_dot, lo, hi)
         else:
             va, da = _row(2 * sp - 2), _row(2 * sp - 1)
-            if op == OP_SIN:
-                for k in range(uint64(lo), uint64(hi)):
-                    s, c = _lane_sincos(stack[va + k])
-                    stack[da + k] = c * stack[da + k]
-                    stack[va + k] = s
+            if known[3 * sp - 3] != 0.0:
+                known[3 * sp - 2], known[3 * sp - 1] = _unary(op, arg, known[3 * sp - 2], known[3 * sp - 1], consts)
+            elif op == OP_SIN:  # vectorised
+                _unary_rows(OP_SIN, arg, consts, stack, va, da, lo, hi)
             elif op == OP_COS:
-                for k in range(uint64(lo), uint64(hi)):
-                    s, c = _lane_sincos(stack[va + k])
-                    stack[da + k] = -s * stack[da + k]
-                    stack[va + k] = c
+                _unary_rows(OP_COS, arg, consts, stack, va, da, lo, hi)
             elif op == OP_NEG:
-                for k in range(uint64(lo), uint64(hi)):
-                    stack[va + k] = -stack[va + k]
-                    stack[da + k] = -stack[da + k]
+                _unary_rows(OP_NEG, arg, consts, stack, va, da, lo, hi)
             elif op == OP_SQRT:
-                for k in range(uint64(lo), uint64(hi)):
-                    value = np.sqrt(stack[va + k])
-                    stack[da + k] = stack[da + k] / (2.0 * value)
-                    stack[va + k] = value
+                _unary_rows(OP_SQRT, arg, consts, stack, va, da, lo, hi)
             else:  # the rarer functions: libm, one lane at a time
-                for k in range(uint64(lo), uint64(hi)):
-                    a, a_dot = stack[va + k], stack[da + k]
-                    if op == OP_POW:
-                        c = consts[arg]
-                        value = a**c
-                        rate = 0.0 if c == 0.0 else c * a ** (c - 1.0) * a_dot
-                    elif op == OP_TAN:
-                        value = np.tan(a)
-                        cosine = np.cos(a)
-                        rate = a_dot / (cosine * cosine)
-                    elif op == OP_EXP:
-                        value = np.exp(a)
-                        rate = value * a_dot
-                    elif op == OP_LOG:
-                        value = np.log(a)
-                        rate = a_dot / a
-                    elif op == OP_TANH:
-                        value = np.tanh(a)
-                        rate = (1.0 - value * value) * a_dot
-                    elif op == OP_ABS:
-                        value = abs(a)
-                        rate = np.sign(a) * a_dot
-                    else:  # unreachable: pack_signals validates every opcode
-                        value = np.nan
-                        rate = np.nan
-                    stack[va + k] = value
-                    stack[da + k] = rate
+                _unary_rows(op, arg, consts, stack, va, da, lo, hi)
     o_value, o_rate = _row(row_value), _row(row_rate)
-    for k in range(uint64(lo), uint64(hi)):
-        out[o_value + k] = stack[k]
-        out[o_rate + k] = stack[uint64(LANES) + k]
+    if known[0] != 0.0:
+        for k in range(uint64(lo), uint64(hi)):
+            out[o_value + k] = known[1]
+            out[o_rate + k] = known[2]
+    else:
+        for k in range(uint64(lo), uint64(hi)):
+            out[o_value + k] = stack[k]
+            out[o_rate + k] = stack[uint64(LANES) + k]
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -378,10 +413,10 @@ def _robot_lanes(controller, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -
             scr[_C + k] = y[o_own + _B_C + k]
     for k in range(uint64(lo), uint64(hi)):  # sin and cos in a loop of their own (libm: scalar calls)
         theta = scr[_TH + k]
-        sin_t, cos_t = _lane_sincos(theta)
+        sin_t, cos_t = sincos(theta)
         scr[_SIN_T + k] = sin_t
         scr[_COS_T + k] = cos_t
-        sin_e, cos_e = _lane_sincos(scr[_TH_L + k] - theta)
+        sin_e, cos_e = sincos(scr[_TH_L + k] - theta)
         scr[_SIN_E + k] = sin_e
         scr[_COS_E + k] = cos_e
     for k in range(uint64(lo), uint64(hi)):  # the closed loop, on the scratch table alone
@@ -505,6 +540,29 @@ def _adaptive_lanes(fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
     _robot_lanes(ADAPTIVE, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
 
 
+@njit(cache=True, nogil=True, error_model="numpy")
+def _errors_lanes(fleet: FleetArrays, y, sig, lo: int, hi: int) -> None:
+    """Only the formation errors (5) of every robot, and zero torques, into ``sig``: what the
+    outcomes read of the kinematic loop (its ``τ`` is 0), with fleet_rhs's arithmetic."""
+    stride = _STRIDES[fleet.controller]
+    for i in fleet.order:
+        leader = fleet.parents[i]
+        o_own = _row(REFERENCE_SIZE + i * stride)
+        o_pose = _row(0 if leader < 0 else REFERENCE_SIZE + leader * stride)
+        o_sig = _row(i * SIG_ROWS)
+        d_x, d_y = fleet.offsets[i, 0], fleet.offsets[i, 1]
+        for k in range(uint64(lo), uint64(hi)):
+            theta = y[o_own + _B_TH + k]
+            sin_t, cos_t = sincos(theta)
+            p_x = y[o_pose + _B_X + k] - y[o_own + _B_X + k] - d_x
+            p_y = y[o_pose + _B_Y + k] - y[o_own + _B_Y + k] - d_y
+            sig[o_sig + _G_ETH + k] = y[o_pose + _B_TH + k] - theta
+            sig[o_sig + _G_EX + k] = cos_t * p_x + sin_t * p_y
+            sig[o_sig + _G_EY + k] = -sin_t * p_x + cos_t * p_y
+            sig[o_sig + _G_TAU1 + k] = 0.0
+            sig[o_sig + _G_TAU2 + k] = 0.0
+
+
 # Each piece of the vector field is a function of its own: with all of them inlined into one, the
 # function kept Numba's atomic increments and decrements of its array arguments on every call (its
 # refcount pruning did not apply), and took minutes to compile. Whether the split removes them all
@@ -512,22 +570,22 @@ def _adaptive_lanes(fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def lanes_rhs(fleet: FleetArrays, t, y, y_row: int, dy, dy_row: int, sig, scr, stack, lo: int, hi: int) -> None:
+def lanes_rhs(fleet: FleetArrays, t, y, y_row: int, dy, dy_row: int, sig, scr, stack, known, lo: int, hi: int) -> None:
     """``ẏ`` of lanes ``lo .. hi-1``, each lane at its own time ``t[k]``.
 
     The state is rows ``y_row ...`` of the flat lane table ``y``, and ``ẏ`` goes to rows
     ``dy_row ...`` of ``dy``. Fills ``sig`` ((N + 1) * SIG_ROWS rows) with every robot's signals
-    and the reference's; ``scr`` (SCRATCH_ROWS rows) and ``stack`` are workspaces.
+    and the reference's; ``scr`` (SCRATCH_ROWS rows), ``stack`` and ``known`` (3 * depth) are
+    workspaces.
     """
     ops, consts, start, breaks, coeffs = fleet.ops, fleet.consts, fleet.start, fleet.breaks, fleet.coeffs
     n_robots = fleet.parents.size
     ref = n_robots * SIG_ROWS
-    _signal_lanes(ops, consts, start, SIGNAL_V, t, lo, hi, breaks, coeffs, stack, sig, ref + SIG_V, ref + SIG_AV)
-    _signal_lanes(ops, consts, start, SIGNAL_OMEGA, t, lo, hi, breaks, coeffs, stack, sig, ref + SIG_W, ref + SIG_AW)
-    _signal_lanes(ops, consts, start, SIGNAL_P, t, lo, hi, breaks, coeffs, stack, sig, ref + SIG_P, ref + SIG_P + 1)
+    for index, value, rate in ((SIGNAL_V, SIG_V, SIG_AV), (SIGNAL_OMEGA, SIG_W, SIG_AW), (SIGNAL_P, SIG_P, SIG_P + 1)):
+        _signal_lanes(ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, known, sig, ref + value, ref + rate)
     o_ref, o_y, o_dy = _row(ref), _row(y_row), _row(dy_row)
     for k in range(uint64(lo), uint64(hi)):  # the reference vehicle (1)
-        sin_r, cos_r = _lane_sincos(y[o_y + _B_TH + k])
+        sin_r, cos_r = sincos(y[o_y + _B_TH + k])
         v_r = sig[o_ref + _G_V + k]
         dy[o_dy + _B_X + k] = v_r * cos_r
         dy[o_dy + _B_Y + k] = v_r * sin_r
@@ -559,8 +617,17 @@ class Workspace(NamedTuple):
     sig: np.ndarray  # ((N + 1) SIG_ROWS rows)
     scr: np.ndarray  # (SCRATCH_ROWS rows)
     stack: np.ndarray  # (2 depth rows)
+    known: np.ndarray  # (3 depth,) the signal evaluator's values common to all lanes
     t_eval: np.ndarray  # (LANES,) time of each lane's current evaluation
+    y_sample: np.ndarray  # (n rows) interpolated states at output times, a slot per column
+    dy_sample: np.ndarray  # (n rows) their ẏ (not used; lanes_rhs writes it)
+    t_sample: np.ndarray  # (LANES,) the output time of each slot
+    x_sample: np.ndarray  # (LANES,) its fraction of its lane's step
+    slot_norms: np.ndarray  # (3 rows) |e|, |τ| and |Θ̃| of one robot at each slot
+    slot_lane: np.ndarray  # (LANES,) the lane each slot samples
+    slot_sample: np.ndarray  # (LANES,) and which of its output times
     h: np.ndarray  # (LANES,) step of the current attempt
+    h_rows: np.ndarray  # (n rows) h repeated in every row, so that products with it are flat loops
     mask: np.ndarray  # (LANES,) 1.0 where the attempt was accepted
     sum5: np.ndarray  # (LANES,) and the rest: per-lane sums of the error norm
     sum3: np.ndarray
@@ -574,9 +641,9 @@ class Workspace(NamedTuple):
 
 
 # rows of lane_float and lane_int
-LF_T, LF_H_ABS, LF_T_NEW, LF_MIN_STEP, LF_DISTANCE, LF_X = range(6)
+LF_T, LF_H_ABS, LF_T_NEW, LF_MIN_STEP, LF_DISTANCE = range(5)
 LI_RUN, LI_STATUS, LI_BAD, LI_NFEV, LI_ACCEPTED, LI_REJECTED, LI_SAMPLE, LI_FLAGS = range(8)
-FLAG_FRESH, FLAG_REJECTED, FLAG_ACCEPT, FLAG_SAMPLE = 1, 2, 4, 8
+FLAG_FRESH, FLAG_REJECTED, FLAG_ACCEPT = 1, 2, 4
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -611,7 +678,7 @@ def _start_lane(fleet, w, k, run, y0s, t0, t_end, rtol, atol) -> None:
     for i in range(w.acc.shape[0] // OUTCOMES):
         w.acc[i * OUTCOMES + OUT_PEAK_TAU, k] = 0.0
     w.t_eval[k] = t0
-    lanes_rhs(fleet, w.t_eval, y, 0, f, 0, w.sig, w.scr, w.stack, k, k + 1)
+    lanes_rhs(fleet, w.t_eval, y, 0, f, 0, w.sig, w.scr, w.stack, w.known, k, k + 1)
     li[LI_NFEV, k] = 1
     bad = _first_bad_lane(f, 0, n, k, np.inf)
     if bad >= 0:
@@ -631,7 +698,7 @@ def _start_lane(fleet, w, k, run, y0s, t0, t_end, rtol, atol) -> None:
     for j in range(n):
         y_stage[j * LANES + k] = y[j * LANES + k] + h0 * f[j * LANES + k]
     w.t_eval[k] = t0 + h0
-    lanes_rhs(fleet, w.t_eval, y_stage, 0, stages, n, w.sig, w.scr, w.stack, k, k + 1)
+    lanes_rhs(fleet, w.t_eval, y_stage, 0, stages, n, w.sig, w.scr, w.stack, w.known, k, k + 1)
     li[LI_NFEV, k] = 2
     for j in range(n):
         column[j] = (stages[(n + j) * LANES + k] - f[j * LANES + k]) / (atol + abs(y[j * LANES + k]) * rtol)
@@ -679,8 +746,8 @@ def _retire_lane(w, k, out_int, out_float, out_robot) -> None:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _gemv_lanes(stages, n, count, weights, out, active) -> None:
-    """``out = stages[:count].T @ weights[:count]`` per lane, bit for bit as OpenBLAS's ``dgemv``.
+def _gemv_lanes(stages, n, count, weights, out) -> None:
+    """``out = stages[:count].T @ weights[:count]`` in every lane, bit for bit as OpenBLAS's ``dgemv``.
 
     ``np.dot(K[:s].T, a)`` (SciPy's DOP853, and dop853.integrate through engine._blas) is
     ``dgemv('n')`` on the (n, s) column-major transpose. SciPy's OpenBLAS on this machine
@@ -694,57 +761,62 @@ def _gemv_lanes(stages, n, count, weights, out, active) -> None:
     checks the result against engine._blas for n = 4 ... 69 and 1 ... 16 columns (below 4 rows
     OpenBLAS takes another path, which no fleet has: n >= 7). Every zero weight is kept, so the
     results are the same to the last bit.
+
+    The first ``n - n % 4`` components of a stage are one contiguous block of the flat table (all
+    lanes), so each block of columns is one long loop: the loop overhead, not the arithmetic, was
+    most of the time with a loop per component. Inactive lanes compute on stale values (never read).
     """
-    rows4 = n - (n & 3)
-    for j in range(n):
-        o = _row(j)
-        for k in range(uint64(active)):
-            out[o + k] = 0.0
-        if j < rows4:
-            c = 0
-            while c + 4 <= count:
-                w0, w1, w2, w3 = weights[c], weights[c + 1], weights[c + 2], weights[c + 3]
-                o0, o1, o2, o3 = _row(c * n + j), _row((c + 1) * n + j), _row((c + 2) * n + j), _row((c + 3) * n + j)
-                if HASWELL_ORDER:  # the assembly micro-kernel: two fused pairs, then their sum
-                    for k in range(uint64(active)):
-                        even = fma(stages[o2 + k], w2, stages[o0 + k] * w0)
-                        odd = fma(stages[o3 + k], w3, stages[o1 + k] * w1)
-                        out[o + k] = out[o + k] + (even + odd)
-                else:
-                    for k in range(uint64(active)):
-                        block = fma(stages[o0 + k], w0, stages[o1 + k] * w1)
-                        block = fma(stages[o2 + k], w2, block)
-                        out[o + k] = out[o + k] + fma(stages[o3 + k], w3, block)
-                c += 4
-            if count - c >= 2:
-                w0, w1 = weights[c], weights[c + 1]
-                o0, o1 = _row(c * n + j), _row((c + 1) * n + j)
-                if HASWELL_ORDER:
-                    for k in range(uint64(active)):
-                        out[o + k] = out[o + k] + (stages[o0 + k] * w0 + stages[o1 + k] * w1)
-                else:
-                    for k in range(uint64(active)):
-                        out[o + k] = out[o + k] + fma(stages[o0 + k], w0, stages[o1 + k] * w1)
-                c += 2
-            if count - c >= 1:
-                w0, o0 = weights[c], _row(c * n + j)
-                for k in range(uint64(active)):
-                    out[o + k] = out[o + k] + stages[o0 + k] * w0
-        elif HASWELL_ORDER:  # the Haswell build's tail is not contracted
-            for c in range(count):
-                w0, o0 = weights[c], _row(c * n + j)
-                for k in range(uint64(active)):
-                    out[o + k] = out[o + k] + stages[o0 + k] * w0
+    head = uint64((n - (n & 3)) * LANES)
+    size = uint64(n * LANES)
+    stage = uint64(n * LANES)
+    for q in range(size):
+        out[q] = 0.0
+    c = 0
+    while c + 4 <= count:
+        w0, w1, w2, w3 = weights[c], weights[c + 1], weights[c + 2], weights[c + 3]
+        o0 = uint64(c) * stage
+        o1 = o0 + stage
+        o2 = o1 + stage
+        o3 = o2 + stage
+        if HASWELL_ORDER:  # the assembly micro-kernel: two fused pairs, then their sum
+            for q in range(head):
+                even = fma(stages[o2 + q], w2, stages[o0 + q] * w0)
+                odd = fma(stages[o3 + q], w3, stages[o1 + q] * w1)
+                out[q] = out[q] + (even + odd)
         else:
-            for c in range(count):
-                w0, o0 = weights[c], _row(c * n + j)
-                for k in range(uint64(active)):
-                    out[o + k] = fma(stages[o0 + k], w0, out[o + k])
+            for q in range(head):
+                block = fma(stages[o0 + q], w0, stages[o1 + q] * w1)
+                block = fma(stages[o2 + q], w2, block)
+                out[q] = out[q] + fma(stages[o3 + q], w3, block)
+        c += 4
+    if count - c >= 2:
+        w0, w1 = weights[c], weights[c + 1]
+        o0 = uint64(c) * stage
+        o1 = o0 + stage
+        if HASWELL_ORDER:
+            for q in range(head):
+                out[q] = out[q] + (stages[o0 + q] * w0 + stages[o1 + q] * w1)
+        else:
+            for q in range(head):
+                out[q] = out[q] + fma(stages[o0 + q], w0, stages[o1 + q] * w1)
+        c += 2
+    if count - c >= 1:
+        w0, o0 = weights[c], uint64(c) * stage
+        for q in range(head):
+            out[q] = out[q] + stages[o0 + q] * w0
+    for c in range(count):  # the last n % 4 components
+        w0, o0 = weights[c], uint64(c) * stage
+        if HASWELL_ORDER:  # the Haswell build's tail is not contracted
+            for q in range(head, size):
+                out[q] = out[q] + stages[o0 + q] * w0
+        else:
+            for q in range(head, size):
+                out[q] = fma(stages[o0 + q], w0, out[q])
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _ddot_lanes(x, n, out, active, acc) -> None:
-    """``out[k] = x[:, k] @ x[:, k]`` per lane, bit for bit as OpenBLAS's ``ddot`` on SkylakeX.
+def _ddot_lanes(x, n, out, acc) -> None:
+    """``out[k] = x[:, k] @ x[:, k]`` in every lane, bit for bit as OpenBLAS's ``ddot`` on SkylakeX.
 
     kernel/x86_64/ddot.c with its SkylakeX micro-kernel: the first ``n & -16`` elements go
     into fused accumulators, 32 (four 8-wide vectors) per pass while 32 remain, folded to 16
@@ -754,34 +826,30 @@ def _ddot_lanes(x, n, out, active, acc) -> None:
     """
     n1 = n & -16
     n32 = 0 if HASWELL_ORDER else n1 & -32  # Haswell: 16 per pass only
-    for r in range(48):
-        o = _row(r)
-        for k in range(uint64(active)):
-            acc[o + k] = 0.0
+    for q in range(uint64(48 * LANES)):
+        acc[q] = 0.0
     i = 0
-    while i < n32:
-        for r in range(32):
-            o_a, o_x = _row(r), _row(i + r)
-            for k in range(uint64(active)):
-                acc[o_a + k] = fma(x[o_x + k], x[o_x + k], acc[o_a + k])
+    while i < n32:  # accumulators 0 .. 31 take rows i .. i + 31: one block of the flat table
+        o_x = _row(i)
+        for q in range(uint64(32 * LANES)):
+            acc[q] = fma(x[o_x + q], x[o_x + q], acc[q])
         i += 32
-    for q in range(4):
-        for lane in range(4):
-            o_n, o_lo, o_hi = _row(32 + 4 * q + lane), _row(8 * q + lane), _row(8 * q + lane + 4)
-            for k in range(uint64(active)):
-                acc[o_n + k] = acc[o_lo + k] + acc[o_hi + k]
+    for q4 in range(4):  # folded: 32 + 4 q4 + l = (8 q4 + l) + (8 q4 + 4 + l), l = 0 .. 3
+        o_n, o_lo, o_hi = _row(32 + 4 * q4), _row(8 * q4), _row(8 * q4 + 4)
+        for q in range(uint64(4 * LANES)):
+            acc[o_n + q] = acc[o_lo + q] + acc[o_hi + q]
+    o_16 = _row(32)
     while i < n1:
-        for r in range(16):
-            o_a, o_x = _row(32 + r), _row(i + r)
-            for k in range(uint64(active)):
-                acc[o_a + k] = fma(x[o_x + k], x[o_x + k], acc[o_a + k])
+        o_x = _row(i)
+        for q in range(uint64(16 * LANES)):
+            acc[o_16 + q] = fma(x[o_x + q], x[o_x + q], acc[o_16 + q])
         i += 16
-    for k in range(uint64(active)):
+    for k in range(uint64(LANES)):
         out[k] = 0.0
     o0, o1, o2, o3 = _row(32), _row(33), _row(34), _row(35)  # a_0l of l = 0..3; a_ql is 4 q rows on
     d1, d2, d3 = _row(4), _row(8), _row(12)
     if n1 > 0 and HASWELL_ORDER:  # each accumulator's halves, accumulators pairwise, then the pair
-        for k in range(uint64(active)):
+        for k in range(uint64(LANES)):
             a0 = acc[o0 + k] + acc[o2 + k]
             b0 = acc[o1 + k] + acc[o3 + k]
             a1 = acc[o0 + d1 + k] + acc[o2 + d1 + k]
@@ -792,7 +860,7 @@ def _ddot_lanes(x, n, out, active, acc) -> None:
             b3 = acc[o1 + d3 + k] + acc[o3 + d3 + k]
             out[k] = ((a0 + a1) + (a2 + a3)) + ((b0 + b1) + (b2 + b3))
     elif n1 > 0:
-        for k in range(uint64(active)):
+        for k in range(uint64(LANES)):
             v0 = ((acc[o0 + k] + acc[o0 + d1 + k]) + acc[o0 + d2 + k]) + acc[o0 + d3 + k]
             v1 = ((acc[o1 + k] + acc[o1 + d1 + k]) + acc[o1 + d2 + k]) + acc[o1 + d3 + k]
             v2 = ((acc[o2 + k] + acc[o2 + d1 + k]) + acc[o2 + d2 + k]) + acc[o2 + d3 + k]
@@ -801,10 +869,10 @@ def _ddot_lanes(x, n, out, active, acc) -> None:
     for j in range(n1, n):
         o = _row(j)
         if HASWELL_ORDER:  # an unfused tail
-            for k in range(uint64(active)):
+            for k in range(uint64(LANES)):
                 out[k] = out[k] + x[o + k] * x[o + k]
         else:
-            for k in range(uint64(active)):
+            for k in range(uint64(LANES)):
                 out[k] = fma(x[o + k], x[o + k], out[k])
 
 
@@ -847,133 +915,208 @@ def _ddot(x: np.ndarray) -> float:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _combine(stages, n, count, weights, y, h, out, active) -> None:
-    """``out = y + np.dot(stages[:count].T, weights[:count]) * h`` per lane, as SciPy forms it."""
-    _gemv_lanes(stages, n, count, weights, out, active)
-    for j in range(n):
-        o = _row(j)
-        for k in range(uint64(active)):
-            out[o + k] = y[o + k] + out[o + k] * h[k]
+def _combine(stages, n, count, weights, y, h_rows, out) -> None:
+    """``out = y + np.dot(stages[:count].T, weights[:count]) * h`` per lane, as SciPy forms it
+    (``h_rows``: each lane's step in every row)."""
+    _gemv_lanes(stages, n, count, weights, out)
+    for q in range(uint64(n * LANES)):
+        out[q] = y[q] + out[q] * h_rows[q]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _width(active: int) -> int:
+    """Lanes a vector-field pass computes: the active ones, rounded up to whole 4-wide vectors."""
+    return min(LANES, (active + 3) & -4)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _stages(fleet, w, first, last, n, active) -> None:
     """Stages ``first .. last-1`` of every active lane: their states, then the vector field."""
     for s in range(first, last):
-        _combine(w.stages, n, s, A[s], w.y, w.h, w.y_stage, active)
+        _combine(w.stages, n, s, A[s], w.y, w.h_rows, w.y_stage)
         for k in range(active):
             w.t_eval[k] = w.lane_float[LF_T, k] + C[s] * w.h[k]
-        lanes_rhs(fleet, w.t_eval, w.y_stage, 0, w.stages, s * n, w.sig, w.scr, w.stack, 0, active)
+        lanes_rhs(fleet, w.t_eval, w.y_stage, 0, w.stages, s * n, w.sig, w.scr, w.stack, w.known, 0, _width(active))
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _error_sums(w, n, active, rtol, atol) -> None:
+def _error_sums(w, n, rtol, atol) -> None:
     """Per lane, the squared norms of SciPy's 5th- and 3rd-order error estimates, scaled: the
     ``np.dot`` of the stages with E5 and E3, divided by the scale, then ``ddot`` of each with
     itself, in OpenBLAS's orders (as dop853.integrate and SciPy form them)."""
     stages, y, y_new = w.stages, w.y, w.y_new
     err5, err3 = w.err5, w.err3
-    _gemv_lanes(stages, n, N_STAGES + 1, E5, err5, active)
-    _gemv_lanes(stages, n, N_STAGES + 1, E3, err3, active)
-    for j in range(n):
-        o = _row(j)
-        for k in range(uint64(active)):
-            scale = atol + max(abs(y[o + k]), abs(y_new[o + k])) * rtol
-            err5[o + k] = err5[o + k] / scale
-            err3[o + k] = err3[o + k] / scale
-    _ddot_lanes(err5, n, w.sum5, active, w.dot_acc)
-    _ddot_lanes(err3, n, w.sum3, active, w.dot_acc)
+    _gemv_lanes(stages, n, N_STAGES + 1, E5, err5)
+    _gemv_lanes(stages, n, N_STAGES + 1, E3, err3)
+    for q in range(uint64(n * LANES)):
+        scale = atol + max(abs(y[q]), abs(y_new[q])) * rtol
+        err5[q] = err5[q] / scale
+        err3[q] = err3[q] / scale
+    _ddot_lanes(err5, n, w.sum5, w.dot_acc)
+    _ddot_lanes(err3, n, w.sum3, w.dot_acc)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _dense_output(w, n, active) -> None:
-    """The coefficients of DOP853's dense output (scipy's Dop853DenseOutput) for every lane."""
-    stages, dense, y, y_new, h = w.stages, w.dense, w.y, w.y_new, w.h
-    for j in range(n):
-        for r in range(INTERPOLATOR_POWER - 3):
-            o_r = _row((3 + r) * n + j)
-            for k in range(uint64(active)):
-                dense[o_r + k] = 0.0
-            for s in range(N_STAGES_EXTENDED):
-                weight = D[r, s]
-                if weight != 0.0:
-                    o_s = _row(s * n + j)
-                    for k in range(uint64(active)):
-                        dense[o_r + k] += weight * stages[o_s + k]
-            for k in range(uint64(active)):
-                dense[o_r + k] *= h[k]
-        o, o0, o1, o2 = _row(j), _row(j), _row(n + j), _row(2 * n + j)
-        o_k0, o_k12 = _row(j), _row(N_STAGES * n + j)
-        for k in range(uint64(active)):
-            delta = y_new[o + k] - y[o + k]
-            dense[o0 + k] = delta
-            dense[o1 + k] = h[k] * stages[o_k0 + k] - delta
-            dense[o2 + k] = 2.0 * delta - h[k] * (stages[o_k12 + k] + stages[o_k0 + k])
+def _dense_output(w, n) -> None:
+    """The coefficients of DOP853's dense output (scipy's Dop853DenseOutput) in every lane."""
+    stages, dense, y, y_new, h = w.stages, w.dense, w.y, w.y_new, w.h_rows
+    size = uint64(n * LANES)
+    for r in range(INTERPOLATOR_POWER - 3):
+        o_r = uint64((3 + r) * n * LANES)
+        for q in range(size):
+            dense[o_r + q] = 0.0
+        for s in range(N_STAGES_EXTENDED):
+            weight = D[r, s]
+            if weight != 0.0:
+                o_s = uint64(s * n * LANES)
+                for q in range(size):
+                    dense[o_r + q] += weight * stages[o_s + q]
+        for q in range(size):
+            dense[o_r + q] *= h[q]
+    o1, o2, o_k12 = _row(n), _row(2 * n), _row(N_STAGES * n)
+    for q in range(size):
+        delta = y_new[q] - y[q]
+        dense[q] = delta
+        dense[o1 + q] = h[q] * stages[q] - delta
+        dense[o2 + q] = 2.0 * delta - h[q] * (stages[o_k12 + q] + stages[q])
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _interpolate(w, n, active) -> None:
-    """``y_stage`` = each lane's dense output at its fraction ``x`` of the step."""
-    dense, y, out, x_lane = w.dense, w.y, w.y_stage, w.err5
-    for k in range(active):
-        x_lane[k] = w.lane_float[LF_X, k]
+def _interpolate_slots(w, n, k, first, count) -> None:
+    """Lane ``k``'s dense output at the fractions ``x_sample[first : first + count]`` of its step,
+    into those columns of ``y_sample`` (a lane passes several output times in a long step: the
+    loop over them vectorises)."""
+    dense, y, out, xs = w.dense, w.y, w.y_sample, w.x_sample
     for j in range(n):
-        o = _row(j)
-        o0, o1, o2, o3 = _row(j), _row(n + j), _row(2 * n + j), _row(3 * n + j)
-        o4, o5, o6 = _row(4 * n + j), _row(5 * n + j), _row(6 * n + j)
-        for k in range(uint64(active)):
-            x = x_lane[k]
+        o = j * LANES
+        c6, c5, c4 = dense[(6 * n + j) * LANES + k], dense[(5 * n + j) * LANES + k], dense[(4 * n + j) * LANES + k]
+        c3, c2, c1 = dense[(3 * n + j) * LANES + k], dense[(2 * n + j) * LANES + k], dense[(n + j) * LANES + k]
+        c0, y0 = dense[o + k], y[o + k]
+        for q in range(uint64(first), uint64(first + count)):
+            x = xs[q]
             x1 = 1.0 - x
-            acc = dense[o6 + k] * x
-            acc = (acc + dense[o5 + k]) * x1
-            acc = (acc + dense[o4 + k]) * x
-            acc = (acc + dense[o3 + k]) * x1
-            acc = (acc + dense[o2 + k]) * x
-            acc = (acc + dense[o1 + k]) * x1
-            acc = (acc + dense[o0 + k]) * x
-            out[o + k] = acc + y[o + k]
+            acc = c6 * x
+            acc = (acc + c5) * x1
+            acc = (acc + c4) * x
+            acc = (acc + c3) * x1
+            acc = (acc + c2) * x
+            acc = (acc + c1) * x1
+            acc = (acc + c0) * x
+            out[o + q] = acc + y0
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _record_sample(fleet, w, k, sample, tolerance, states_out) -> None:
-    """Accumulate lane ``k``'s outcomes at output sample ``sample`` (its state is in y_stage).
+def _record_samples(fleet, w, slots, tolerance, states_out) -> None:
+    """Accumulate the outcomes of the ``slots`` samples (states and signals in the columns of the
+    sample tables) into their lanes, in queue order: per lane, time order.
 
     The arithmetic of results._outcome, in time order: ``|e|`` at the last sample, the time from
     which ``|e|`` stays below ``tolerance`` (a sample above it restarts the clock), the largest
-    ``|τ|``, ``|Θ̃|`` at the last sample, and the largest ``|e|`` at the first sample.
+    ``|τ|``, ``|Θ̃|`` at the last sample, and the largest ``|e|`` at the first sample. The norms
+    are computed for all slots at once, then reduced slot by slot.
     """
-    sig, acc, y = w.sig, w.acc, w.y_stage
-    t_sample = w.t_eval[k]
+    sig, acc, y, norms = w.sig, w.acc, w.y_sample, w.slot_norms
     controller = fleet.controller
     stride = _STRIDES[controller]
+    o_e, o_tau, o_tilde = _row(0), _row(1), _row(2)
     for i in range(fleet.parents.size):
         own = i * SIG_ROWS
         a = i * OUTCOMES
-        e_th = sig[(own + SIG_E) * LANES + k]
-        e_x = sig[(own + SIG_E + 1) * LANES + k]
-        e_y = sig[(own + SIG_E + 2) * LANES + k]
-        norm = np.sqrt(e_th**2 + e_x**2 + e_y**2)
-        acc[a + OUT_FINAL_E, k] = norm
-        if sample == 0:
-            w.lane_float[LF_DISTANCE, k] = max(w.lane_float[LF_DISTANCE, k], norm)
-        if norm < tolerance:
-            if np.isnan(acc[a + OUT_SETTLE, k]):
-                acc[a + OUT_SETTLE, k] = t_sample
-        else:
-            acc[a + OUT_SETTLE, k] = np.nan
-        tau1, tau2 = sig[(own + SIG_TAU) * LANES + k], sig[(own + SIG_TAU + 1) * LANES + k]
-        acc[a + OUT_PEAK_TAU, k] = max(acc[a + OUT_PEAK_TAU, k], np.sqrt(tau1**2 + tau2**2))
+        o_th, o_x, o_y = _row(own + SIG_E), _row(own + SIG_E + 1), _row(own + SIG_E + 2)
+        o_t1, o_t2 = _row(own + SIG_TAU), _row(own + SIG_TAU + 1)
+        for q in range(uint64(slots)):
+            norms[o_e + q] = np.sqrt(sig[o_th + q] ** 2 + sig[o_x + q] ** 2 + sig[o_y + q] ** 2)
+            norms[o_tau + q] = np.sqrt(sig[o_t1 + q] ** 2 + sig[o_t2 + q] ** 2)
         if controller == ADAPTIVE:
             h = REFERENCE_SIZE + i * stride + THETA_HAT
-            acc[a + OUT_THETA_TILDE, k] = np.sqrt(
-                (y[h * LANES + k] - fleet.params[i, 0]) ** 2
-                + (y[(h + 1) * LANES + k] - fleet.params[i, 1]) ** 2
-                + (y[(h + 2) * LANES + k] - fleet.params[i, 2]) ** 2
-            )
+            o_m1, o_m2, o_c = _row(h), _row(h + 1), _row(h + 2)
+            m1, m2, c = fleet.params[i, 0], fleet.params[i, 1], fleet.params[i, 2]
+            for q in range(uint64(slots)):
+                norms[o_tilde + q] = np.sqrt((y[o_m1 + q] - m1) ** 2 + (y[o_m2 + q] - m2) ** 2 + (y[o_c + q] - c) ** 2)
+        for q in range(slots):
+            k = w.slot_lane[q]
+            norm = norms[q]
+            acc[a + OUT_FINAL_E, k] = norm
+            if w.slot_sample[q] == 0:
+                w.lane_float[LF_DISTANCE, k] = max(w.lane_float[LF_DISTANCE, k], norm)
+            if norm < tolerance:
+                if np.isnan(acc[a + OUT_SETTLE, k]):
+                    acc[a + OUT_SETTLE, k] = w.t_sample[q]
+            else:
+                acc[a + OUT_SETTLE, k] = np.nan
+            acc[a + OUT_PEAK_TAU, k] = max(acc[a + OUT_PEAK_TAU, k], norms[LANES + q])
+            if controller == ADAPTIVE:
+                acc[a + OUT_THETA_TILDE, k] = norms[2 * LANES + q]
     if states_out.shape[0] > 0:
-        run = w.lane_int[LI_RUN, k]
-        for j in range(y.size // LANES):
-            states_out[run, sample, j] = y[j * LANES + k]
+        for q in range(slots):
+            run = w.lane_int[LI_RUN, w.slot_lane[q]]
+            for j in range(y.size // LANES):
+                states_out[run, w.slot_sample[q], j] = y[j * LANES + q]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _flush_samples(fleet, w, slots, tolerance, states_out) -> None:
+    """The vector field at the ``slots`` interpolated samples, side by side, then each sample's
+    outcomes into its lane's accumulators, in the order the samples were queued (per lane, time
+    order)."""
+    if fleet.controller == KINEMATIC:  # the outcomes need only e: no vector field
+        _errors_lanes(fleet, w.y_sample, w.sig, 0, _width(slots))
+    else:
+        lanes_rhs(fleet, w.t_sample, w.y_sample, 0, w.dy_sample, 0, w.sig, w.scr, w.stack, w.known, 0, _width(slots))
+    _record_samples(fleet, w, slots, tolerance, states_out)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _record_initial(fleet, w, k, y0s, t_out, tolerance, states_out) -> None:
+    """The outcomes of lane ``k``'s run at its initial state, as its only sample (a run that stops
+    within its first step: the scalar engine's rule, engine.simulation.integrate_compiled)."""
+    run = w.lane_int[LI_RUN, k]
+    for j in range(y0s.shape[1]):
+        w.y_sample[j * LANES] = y0s[run, j]
+    w.t_sample[0] = t_out[0]
+    w.slot_lane[0] = k
+    w.slot_sample[0] = 0
+    _flush_samples(fleet, w, 1, tolerance, states_out)
+    w.lane_int[LI_SAMPLE, k] = 1
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _finish_alone(fleet, w, k, t_out, t_end, rtol, atol, bound, max_steps, tolerance, states_out) -> None:
+    """Run lane ``k``'s remaining steps in the scalar engine, from the start of a step (the same
+    steps: the vector field and the sums are bit-equal), then its outcomes at the output times it
+    passed, through the sample slots."""
+    li, lf = w.lane_int, w.lane_float
+    n = w.y.size // LANES
+    y, f = np.empty(n), np.empty(n)
+    for j in range(n):
+        y[j] = w.y[j * LANES + k]
+        f[j] = w.f[j * LANES + k]
+    first = li[LI_SAMPLE, k]
+    states = np.empty((t_out.size, n))
+    status, t_stop, bad, samples, nfev, accepted, rejected = advance(
+        fleet, y, f, lf[LF_T, k], lf[LF_H_ABS, k], t_end, t_out, first, rtol, atol, bound, max_steps,
+        states, li[LI_NFEV, k], li[LI_ACCEPTED, k], li[LI_REJECTED, k],
+    )  # fmt: skip
+    slots = 0
+    for sample in range(first, samples):
+        for j in range(n):
+            w.y_sample[j * LANES + slots] = states[sample, j]
+        w.t_sample[slots] = t_out[sample]
+        w.slot_lane[slots] = k
+        w.slot_sample[slots] = sample
+        slots += 1
+        if slots == LANES:
+            _flush_samples(fleet, w, slots, tolerance, states_out)
+            slots = 0
+    if slots > 0:
+        _flush_samples(fleet, w, slots, tolerance, states_out)
+    li[LI_STATUS, k] = status
+    li[LI_BAD, k] = bad
+    li[LI_SAMPLE, k] = samples
+    li[LI_NFEV, k] = nfev
+    li[LI_ACCEPTED, k] = accepted
+    li[LI_REJECTED, k] = rejected
+    lf[LF_T, k] = t_stop
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -1014,8 +1157,17 @@ def integrate_runs(
         sig=np.zeros((n_robots + 1) * SIG_ROWS * LANES),
         scr=np.zeros(SCRATCH_ROWS * LANES),
         stack=np.zeros(2 * max(fleet.stack.shape[0], 1) * LANES),
+        known=np.zeros(3 * max(fleet.stack.shape[0], 1)),
         t_eval=np.zeros(LANES),
+        y_sample=np.zeros(n * LANES),
+        dy_sample=np.zeros(n * LANES),
+        t_sample=np.zeros(LANES),
+        x_sample=np.zeros(LANES),
+        slot_norms=np.zeros(3 * LANES),
+        slot_lane=np.zeros(LANES, dtype=np.int64),
+        slot_sample=np.zeros(LANES, dtype=np.int64),
         h=np.zeros(LANES),
+        h_rows=np.zeros(n * LANES),
         mask=np.zeros(LANES),
         sum5=np.zeros(LANES),
         sum3=np.zeros(LANES),
@@ -1024,7 +1176,7 @@ def integrate_runs(
         dot_acc=np.zeros(48 * LANES),
         column=np.zeros(n),
         acc=np.zeros((n_robots * OUTCOMES, LANES)),
-        lane_float=np.zeros((6, LANES)),
+        lane_float=np.zeros((5, LANES)),
         lane_int=np.zeros((8, LANES), dtype=np.int64),
     )
     lf, li = w.lane_float, w.lane_int
@@ -1044,7 +1196,9 @@ def integrate_runs(
             if li[LI_STATUS, k] == RUNNING:
                 flags = li[LI_FLAGS, k]
                 if flags & FLAG_FRESH:  # the start of a step (dop853.integrate's outer loop)
-                    if li[LI_ACCEPTED, k] >= max_steps:
+                    if active < ALONE_BELOW and next_run >= runs:
+                        _finish_alone(fleet, w, k, t_out, t_end, rtol, atol, bound, max_steps, tolerance, states_out)
+                    elif li[LI_ACCEPTED, k] >= max_steps:
                         li[LI_STATUS, k] = TOO_MANY_STEPS
                     else:
                         t = lf[LF_T, k]
@@ -1065,6 +1219,8 @@ def integrate_runs(
                         lf[LF_H_ABS, k] = abs(t_new - t)
                         li[LI_FLAGS, k] = flags & FLAG_REJECTED
             if li[LI_STATUS, k] != RUNNING:
+                if li[LI_SAMPLE, k] == 0:  # stopped within its first step: y0 is its sample at t_out[0]
+                    _record_initial(fleet, w, k, y0s, t_out, tolerance, states_out)
                 _retire_lane(w, k, out_int, out_float, out_robot)
                 if next_run < runs:
                     _start_lane(fleet, w, k, next_run, y0s, t0, t_end, rtol, atol)
@@ -1081,16 +1237,18 @@ def integrate_runs(
         # The 12 stages of every active lane, in lockstep, and the 13th at the new state.
         for j in range(n):
             o = _row(j)
-            for k in range(uint64(active)):
-                stages[o + k] = f[o + k]
+            for k in range(uint64(LANES)):
+                w.h_rows[o + k] = w.h[k]
+        for q in range(uint64(n * LANES)):
+            stages[q] = f[q]
         _stages(fleet, w, 1, N_STAGES, n, active)
-        _combine(stages, n, N_STAGES, B, y, w.h, y_new, active)
+        _combine(stages, n, N_STAGES, B, y, w.h_rows, y_new)
         for k in range(active):
             w.t_eval[k] = lf[LF_T, k] + w.h[k]
-        lanes_rhs(fleet, w.t_eval, y_new, 0, stages, N_STAGES * n, w.sig, w.scr, w.stack, 0, active)
+        lanes_rhs(fleet, w.t_eval, y_new, 0, stages, N_STAGES * n, w.sig, w.scr, w.stack, w.known, 0, _width(active))
 
         # SciPy's error norm, then each lane's own accept/reject and next step size.
-        _error_sums(w, n, active, rtol, atol)
+        _error_sums(w, n, rtol, atol)
         any_sample = False
         for k in range(active):
             li[LI_NFEV, k] += N_STAGES
@@ -1132,39 +1290,40 @@ def integrate_runs(
             li[LI_FLAGS, k] = flags
 
         if any_sample:
-            # Dense output: three more stages, for all lanes at once, then one round of
-            # interpolation and vector field per output time that any lane passed in this step.
+            # Dense output: three more stages, for all lanes at once; then the output times the
+            # accepted lanes passed, queued a slot each (a lane's in time order) and evaluated
+            # LANES slots at a time.
             _stages(fleet, w, N_STAGES + 1, N_STAGES_EXTENDED, n, active)
-            _dense_output(w, n, active)
-            while True:
-                pending = False
-                for k in range(active):
-                    sample = li[LI_SAMPLE, k]
-                    if w.mask[k] != 0.0 and sample < n_out and t_out[sample] <= lf[LF_T_NEW, k]:
-                        pending = True
-                        li[LI_FLAGS, k] |= FLAG_SAMPLE
-                        w.t_eval[k] = t_out[sample]
-                        lf[LF_X, k] = (t_out[sample] - lf[LF_T, k]) / w.h[k]
-                    else:
-                        li[LI_FLAGS, k] &= ~FLAG_SAMPLE
-                        w.t_eval[k] = lf[LF_T, k]
-                        lf[LF_X, k] = 0.0
-                if not pending:
-                    break
-                _interpolate(w, n, active)
-                lanes_rhs(fleet, w.t_eval, w.y_stage, 0, stages, (N_STAGES + 1) * n, w.sig, w.scr, w.stack, 0, active)
-                for k in range(active):
-                    if li[LI_FLAGS, k] & FLAG_SAMPLE:
-                        sample = li[LI_SAMPLE, k]
-                        _record_sample(fleet, w, k, sample, tolerance, states_out)
-                        li[LI_SAMPLE, k] = sample + 1
+            _dense_output(w, n)
+            slots = 0
+            for k in range(active):
+                if w.mask[k] == 0.0:
+                    continue
+                t, t_new, h = lf[LF_T, k], lf[LF_T_NEW, k], w.h[k]
+                sample = li[LI_SAMPLE, k]
+                while sample < n_out and t_out[sample] <= t_new:
+                    first = slots
+                    while slots < LANES and sample < n_out and t_out[sample] <= t_new:
+                        w.x_sample[slots] = (t_out[sample] - t) / h
+                        w.t_sample[slots] = t_out[sample]
+                        w.slot_lane[slots] = k
+                        w.slot_sample[slots] = sample
+                        slots += 1
+                        sample += 1
+                    _interpolate_slots(w, n, k, first, slots - first)
+                    if slots == LANES:
+                        _flush_samples(fleet, w, slots, tolerance, states_out)
+                        slots = 0
+                li[LI_SAMPLE, k] = sample
+            if slots > 0:
+                _flush_samples(fleet, w, slots, tolerance, states_out)
 
         # Accepted lanes move on; a state past the bound stops its run (dop853.integrate's checks).
         mask = w.mask
         o_new = _row(N_STAGES * n)
         for j in range(n):
             o = _row(j)
-            for k in range(uint64(active)):
+            for k in range(uint64(LANES)):
                 accept = mask[k] != 0.0
                 y[o + k] = y_new[o + k] if accept else y[o + k]
                 f[o + k] = stages[o_new + o + k] if accept else f[o + k]
@@ -1223,6 +1382,9 @@ def simulate_runs(
     """
     if not np.array_equal(fleet.velocity_map, np.tile(np.eye(2), (fleet.parents.size, 1, 1))):
         raise ValueError("the ensemble engine integrates the paper's body coordinates only (velocity_map = I)")
+    # The last runs finish in the scalar engine, whose signal evaluator works in fleet.stack: a
+    # workspace of this call's own, since threads call this with one fleet.
+    fleet = fleet._replace(stack=np.empty_like(fleet.stack))
     y0s = np.ascontiguousarray(y0s, dtype=float)
     times = np.ascontiguousarray(times, dtype=float)
     runs, n = y0s.shape
