@@ -268,10 +268,12 @@ def test_diverging_and_step_limited_runs_stop_where_the_scalar_engine_stops(pape
                 assert np.all(np.isnan(done.settle_time[r]))
 
 
-def test_montecarlo_rows_of_both_engines_agree(paper):
+@pytest.mark.parametrize("case", ["kinematic", "adaptive"])
+def test_montecarlo_rows_of_both_engines_agree(case, paper):
     """Same steps, same vector field, same dense output and the same reduction: the rows of
-    ``runs.csv`` are the same to the last bit with either engine."""
-    scenario = _short(paper("paper-pe-adaptive"), duration=3.0)
+    ``runs.csv`` are the same to the last bit with either engine (the kinematic loop's samples
+    take the formation errors alone)."""
+    scenario = CASES[case](paper)
     scenario = dataclasses.replace(scenario, montecarlo=dataclasses.replace(scenario.montecarlo, runs=10))
     fast = montecarlo(scenario, workers=2, engine="ensemble")
     exact = montecarlo(scenario, workers=2, engine="compiled")
