@@ -96,7 +96,7 @@ REFERENCES = {
 @pytest.mark.parametrize("reference", ["expression", "vanishing", "setpoint", "table"])
 def test_lanes_vector_field_agrees_with_fleet_rhs(controller, reference, paper):
     """Every lane of the branch-free vector field equals fleet_rhs at its own state and time (to
-    the last bit with libm's sin and cos, else to rounding), including e_θ inside sinc's series
+    the last bit: one sincos for both), including e_θ inside sinc's series
     range, |e| = 0 and the dead zone of F (12)."""
     if reference == "table":
         scenario = dataclasses.replace(paper("recorded-reference"), controller=controller)

@@ -411,7 +411,7 @@ def _robot_lanes(controller, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -
             scr[_M1 + k] = y[o_own + _B_M1 + k]
             scr[_M2 + k] = y[o_own + _B_M2 + k]
             scr[_C + k] = y[o_own + _B_C + k]
-    for k in range(uint64(lo), uint64(hi)):  # sin and cos in a loop of their own (libm: scalar calls)
+    for k in range(uint64(lo), uint64(hi)):  # sin and cos of the heading and of the heading error
         theta = scr[_TH + k]
         sin_t, cos_t = sincos(theta)
         scr[_SIN_T + k] = sin_t
