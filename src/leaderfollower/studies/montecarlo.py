@@ -64,6 +64,25 @@ def run_scenario(scenario: Scenario, spec: MonteCarlo, run: int) -> Scenario:
     return dataclasses.replace(scenario, name=scenario.name[: NAME_MAX - len(suffix)] + suffix, robots=robots)
 
 
+class RowTable(Sequence[dict[str, Any]]):
+    """A study's rows kept as tuples of their values (a third of the memory of dicts: a study of
+    10^6 runs holds its table), handed out as dicts of the columns."""
+
+    __slots__ = ("columns", "_values")
+
+    def __init__(self, columns: tuple[str, ...], values: list[tuple[Any, ...]]) -> None:
+        self.columns = columns
+        self._values = values
+
+    def __len__(self) -> int:
+        return len(self._values)
+
+    def __getitem__(self, index: int | slice) -> Any:
+        if isinstance(index, slice):
+            return [dict(zip(self.columns, values, strict=True)) for values in self._values[index]]
+        return dict(zip(self.columns, self._values[index], strict=True))
+
+
 @dataclass(frozen=True)
 class Study:
     """The table of a Monte-Carlo study: one row per finished run, ordered by run id."""
@@ -71,7 +90,7 @@ class Study:
     scenario: Scenario
     spec: MonteCarlo
     columns: tuple[str, ...]
-    rows: tuple[dict[str, Any], ...]
+    rows: Sequence[dict[str, Any]]
     interrupted: bool = False
     stop_signal: int = 0
 
@@ -332,13 +351,14 @@ def montecarlo(
     spec = scenario.montecarlo or MonteCarlo()
     spec = dataclasses.replace(spec, runs=spec.runs if runs is None else runs, seed=spec.seed if seed is None else seed)
     workers = min(workers or os.cpu_count() or 1, spec.runs)
-    rows: dict[int, dict[str, Any]] = {}
+    columns = study_columns(scenario)
+    rows: dict[int, tuple[Any, ...]] = {}
     stopped = False
     bar = tqdm(total=spec.runs, unit="run", disable=not progress, smoothing=0.1, dynamic_ncols=True)
 
     def record(row: dict[str, Any]) -> bool:
-        """Keep a finished row; False when the study must stop."""
-        rows[row["run"]] = row
+        """Keep a finished row (as a tuple: see RowTable); False when the study must stop."""
+        rows[row["run"]] = tuple(row[column] for column in columns)
         bar.update(1)
         keep_going = True
         if on_row is not None and on_row(row) is False:
@@ -361,12 +381,11 @@ def montecarlo(
             stopped = True
         finally:
             bar.close()
-    ordered = tuple(rows[k] for k in sorted(rows))
     return Study(
         scenario=scenario,
         spec=spec,
-        columns=study_columns(scenario),
-        rows=ordered,
+        columns=columns,
+        rows=RowTable(columns, [rows[k] for k in sorted(rows)]),
         interrupted=stopped or bool(received),
         stop_signal=received[0] if received else 0,
     )
