@@ -89,9 +89,9 @@ def integrate(
     """
     n = y0.size
     signals = np.empty((fleet.parents.size, SIGNAL_COLUMNS))
-    K = np.empty((N_STAGES_EXTENDED, n))
     y = y0.copy()
     f = np.empty(n)
+    f_trial = np.empty(n)  # ẏ at the trial step of the initial-step rule
     scale = np.empty(n)
     y_stage = np.empty(n)
 
@@ -110,8 +110,8 @@ def integrate(
     h0 = min(h0, interval)
     for j in range(n):
         y_stage[j] = y[j] + h0 * f[j]
-    fleet_rhs(t0 + h0, y_stage, fleet, K[1], signals)
-    d2 = _rms((K[1] - f) / scale) / h0
+    fleet_rhs(t0 + h0, y_stage, fleet, f_trial, signals)
+    d2 = _rms((f_trial - f) / scale) / h0
     if d1 <= 1e-15 and d2 <= 1e-15:
         h1 = max(1e-6, h0 * 1e-3)
     else:

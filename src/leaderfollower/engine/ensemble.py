@@ -41,6 +41,7 @@ from numba import njit, types, uint64
 from numba.extending import intrinsic
 
 from leaderfollower.core.closedloop import FleetArrays
+from leaderfollower.core.control import formation_error
 from leaderfollower.core.layout import (
     ADAPTIVE,
     DYNAMIC,
@@ -543,7 +544,7 @@ def _adaptive_lanes(fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
 @njit(cache=True, nogil=True, error_model="numpy")
 def _errors_lanes(fleet: FleetArrays, y, sig, lo: int, hi: int) -> None:
     """Only the formation errors (5) of every robot, and zero torques, into ``sig``: what the
-    outcomes read of the kinematic loop (its ``τ`` is 0), with fleet_rhs's arithmetic."""
+    outcomes read of the kinematic loop (its ``τ`` is 0), by fleet_rhs's own function."""
     stride = _STRIDES[fleet.controller]
     for i in fleet.order:
         leader = fleet.parents[i]
@@ -552,13 +553,13 @@ def _errors_lanes(fleet: FleetArrays, y, sig, lo: int, hi: int) -> None:
         o_sig = _row(i * SIG_ROWS)
         d_x, d_y = fleet.offsets[i, 0], fleet.offsets[i, 1]
         for k in range(uint64(lo), uint64(hi)):
-            theta = y[o_own + _B_TH + k]
-            sin_t, cos_t = sincos(theta)
-            p_x = y[o_pose + _B_X + k] - y[o_own + _B_X + k] - d_x
-            p_y = y[o_pose + _B_Y + k] - y[o_own + _B_Y + k] - d_y
-            sig[o_sig + _G_ETH + k] = y[o_pose + _B_TH + k] - theta
-            sig[o_sig + _G_EX + k] = cos_t * p_x + sin_t * p_y
-            sig[o_sig + _G_EY + k] = -sin_t * p_x + cos_t * p_y
+            e_th, e_x, e_y = formation_error(
+                y[o_own + _B_X + k], y[o_own + _B_Y + k], y[o_own + _B_TH + k],
+                y[o_pose + _B_X + k], y[o_pose + _B_Y + k], y[o_pose + _B_TH + k], d_x, d_y,
+            )  # fmt: skip
+            sig[o_sig + _G_ETH + k] = e_th
+            sig[o_sig + _G_EX + k] = e_x
+            sig[o_sig + _G_EY + k] = e_y
             sig[o_sig + _G_TAU1 + k] = 0.0
             sig[o_sig + _G_TAU2 + k] = 0.0
 
@@ -1067,16 +1068,30 @@ def _flush_samples(fleet, w, slots, tolerance, states_out) -> None:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _record_states(fleet, w, k, states, t_out, first, stop, tolerance, states_out) -> None:
+    """The outcomes of lane ``k``'s run at output samples ``first .. stop-1``, whose states are
+    rows ``first ..`` of ``states`` (computed elsewhere), through the sample slots."""
+    slots = 0
+    for sample in range(first, stop):
+        for j in range(states.shape[1]):
+            w.y_sample[j * LANES + slots] = states[sample, j]
+        w.t_sample[slots] = t_out[sample]
+        w.slot_lane[slots] = k
+        w.slot_sample[slots] = sample
+        slots += 1
+        if slots == LANES:
+            _flush_samples(fleet, w, slots, tolerance, states_out)
+            slots = 0
+    if slots > 0:
+        _flush_samples(fleet, w, slots, tolerance, states_out)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _record_initial(fleet, w, k, y0s, t_out, tolerance, states_out) -> None:
     """The outcomes of lane ``k``'s run at its initial state, as its only sample (a run that stops
     within its first step: the scalar engine's rule, engine.simulation.integrate_compiled)."""
     run = w.lane_int[LI_RUN, k]
-    for j in range(y0s.shape[1]):
-        w.y_sample[j * LANES] = y0s[run, j]
-    w.t_sample[0] = t_out[0]
-    w.slot_lane[0] = k
-    w.slot_sample[0] = 0
-    _flush_samples(fleet, w, 1, tolerance, states_out)
+    _record_states(fleet, w, k, y0s[run : run + 1], t_out, 0, 1, tolerance, states_out)
     w.lane_int[LI_SAMPLE, k] = 1
 
 
@@ -1097,19 +1112,7 @@ def _finish_alone(fleet, w, k, t_out, t_end, rtol, atol, bound, max_steps, toler
         fleet, y, f, lf[LF_T, k], lf[LF_H_ABS, k], t_end, t_out, first, rtol, atol, bound, max_steps,
         states, li[LI_NFEV, k], li[LI_ACCEPTED, k], li[LI_REJECTED, k],
     )  # fmt: skip
-    slots = 0
-    for sample in range(first, samples):
-        for j in range(n):
-            w.y_sample[j * LANES + slots] = states[sample, j]
-        w.t_sample[slots] = t_out[sample]
-        w.slot_lane[slots] = k
-        w.slot_sample[slots] = sample
-        slots += 1
-        if slots == LANES:
-            _flush_samples(fleet, w, slots, tolerance, states_out)
-            slots = 0
-    if slots > 0:
-        _flush_samples(fleet, w, slots, tolerance, states_out)
+    _record_states(fleet, w, k, states, t_out, first, samples, tolerance, states_out)
     li[LI_STATUS, k] = status
     li[LI_BAD, k] = bad
     li[LI_SAMPLE, k] = samples
