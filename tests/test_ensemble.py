@@ -309,3 +309,35 @@ def test_the_robot_lane_loop_compiles_to_vector_instructions(controller):
     (assembly,) = fresh.inspect_asm().values()
     packed = re.findall(r"\n\s+v\w+pd\s[^\n]*%[yz]mm", assembly)  # packed double arithmetic on 256/512-bit registers
     assert len(packed) > 50, "the lane loop was not vectorised"
+
+
+def test_borrowed_views_share_memory_and_count_no_references():
+    """``borrowed`` gives views of the same memory with a null memory-info pointer (Numba's
+    increments and decrements then test for null instead of touching a shared counter), for an
+    array and for each array of a tuple, leaving its other members as they were."""
+    from llvmlite import ir
+    from numba import types
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def meminfo_address(typingctx, array):
+        def codegen(context, builder, signature, args):
+            meminfo = context.make_array(signature.args[0])(context, builder, value=args[0]).meminfo
+            return builder.ptrtoint(meminfo, ir.IntType(64))
+
+        return types.int64(array), codegen
+
+    @njit
+    def probe(a, pair):
+        view, views = ensemble.borrowed(a), ensemble.borrowed(pair)
+        view[0] = 7.0
+        views[1][2] = 8.0
+        addresses = (meminfo_address(a), meminfo_address(view), meminfo_address(views[1]), meminfo_address(pair[1]))
+        return addresses, views[0], views[1].shape[0]
+
+    a, b = np.zeros(3), np.zeros(5)
+    (owner, view, member, member_owner), scalar, size = probe(a, (2.5, b))
+    assert owner != 0 and member_owner != 0
+    assert view == 0 and member == 0
+    assert a[0] == 7.0 and b[2] == 8.0  # the same memory
+    assert scalar == 2.5 and size == 5

@@ -38,6 +38,7 @@ from typing import NamedTuple
 import numpy as np
 from llvmlite import ir
 from numba import njit, types, uint64
+from numba.core import cgutils
 from numba.extending import intrinsic
 
 from leaderfollower.core.closedloop import FleetArrays
@@ -116,6 +117,38 @@ def fma(typingctx, a, b, c):
         return builder.call(function, args)
 
     return signature, codegen
+
+
+def _without_meminfo(context, builder, value_type, value):
+    """``value`` with every array in it (itself, or the members of a tuple) pointing at the same
+    data through a null memory-info pointer: an array nobody counts references to."""
+    if isinstance(value_type, types.Array):
+        array = context.make_array(value_type)(context, builder, value=value)
+        array.meminfo = cgutils.get_null_value(array.meminfo.type)
+        array.parent = cgutils.get_null_value(array.parent.type)
+        return array._getvalue()
+    if isinstance(value_type, types.BaseTuple):
+        for index, member_type in enumerate(value_type):
+            member = builder.extract_value(value, index)
+            value = builder.insert_value(value, _without_meminfo(context, builder, member_type, member), index)
+    return value
+
+
+@intrinsic
+def borrowed(typingctx, value):
+    """``value`` (an array, or a tuple holding arrays) as borrowed views of the same memory.
+
+    Numba counts references with an atomic increment and decrement of each array argument of a
+    function that calls another non-inlined one; its pruning pass leaves those, so every stage
+    paid ~50 of them, on cache lines the threads share (measured: 29 % of the kinematic loop's
+    time). A view without memory info makes them a null test. The caller must keep the owners
+    alive while the views are in use (see :func:`integrate_runs`), and no view may escape.
+    """
+
+    def codegen(context, builder, signature, args):
+        return _without_meminfo(context, builder, signature.args[0], args[0])
+
+    return value(value), codegen
 
 
 def _openblas_core() -> str:
@@ -1123,6 +1156,11 @@ def _finish_alone(fleet, w, k, t_out, t_end, rtol, atol, bound, max_steps, toler
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _keep_alive(owner: Workspace) -> None:
+    """Nothing: a use of ``owner`` after the last use of its borrowed views."""
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def integrate_runs(
     fleet: FleetArrays,
     y0s: np.ndarray,
@@ -1150,7 +1188,7 @@ def integrate_runs(
     n_robots = fleet.parents.size
     n_out = t_out.size
     t0, t_end = t_out[0], t_out[-1]
-    w = Workspace(
+    owner = Workspace(
         y=np.zeros(n * LANES),
         f=np.zeros(n * LANES),
         y_new=np.zeros(n * LANES),
@@ -1182,6 +1220,12 @@ def integrate_runs(
         lane_float=np.zeros((5, LANES)),
         lane_int=np.zeros((8, LANES), dtype=np.int64),
     )
+    # Every array below is a borrowed view (see borrowed): the arguments' owners are the caller's,
+    # the workspace's is kept alive by the _keep_alive call after the loop.
+    w = borrowed(owner)
+    fleet = borrowed(fleet)
+    y0s, t_out, out_int, out_float, out_robot = borrowed((y0s, t_out, out_int, out_float, out_robot))
+    states_out = borrowed(states_out)
     lf, li = w.lane_float, w.lane_int
     y, f, y_new, stages = w.y, w.f, w.y_new, w.stages
     next_run = 0
@@ -1342,6 +1386,7 @@ def integrate_runs(
                 li[LI_BAD, k] = bad
             elif lf[LF_T, k] >= t_end:
                 li[LI_STATUS, k] = FINISHED
+    _keep_alive(owner)
 
 
 # --------------------------------------------------------------------------------------------
