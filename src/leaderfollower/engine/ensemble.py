@@ -598,9 +598,9 @@ def _errors_lanes(fleet: FleetArrays, y, sig, lo: int, hi: int) -> None:
 
 
 # Each piece of the vector field is a function of its own: with all of them inlined into one, the
-# function kept Numba's atomic increments and decrements of its array arguments on every call (its
-# refcount pruning did not apply), and took minutes to compile. Whether the split removes them all
-# has not been checked.
+# function took minutes to compile. The split does not remove Numba's increments and decrements of
+# the array arguments (27 pairs per call of lanes_rhs): integrate_runs passes borrowed views, on
+# which they are null tests (see borrowed).
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

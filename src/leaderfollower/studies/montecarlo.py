@@ -27,6 +27,7 @@ from tqdm import tqdm
 from leaderfollower.core.closedloop import TAU, E, signals_along
 from leaderfollower.core.layout import THETA, X, Y
 from leaderfollower.engine import ensemble
+from leaderfollower.engine.dop853 import FINISHED
 from leaderfollower.engine.fleet import fleet_arrays, initial_state, state_layout
 from leaderfollower.engine.outputs import StreamedFile, atomic_write, deferred_signals
 from leaderfollower.engine.results import Result, outcome, write_json
@@ -258,31 +259,36 @@ class _RunContext:
             layout.blocks(y0)[:, [X, Y, THETA]] = initial_conditions(scenario, self.spec, run)
         tolerance = scenario.output.settle_tolerance
         done = ensemble.simulate_runs(self.fleet, y0s, scenario.sample_times, scenario.solver, tolerance)
+        # The per-robot cells of the whole batch as one (runs, robots * columns) table, converted to
+        # Python floats at once: a dict of NumPy scalars per run was a fifth of a kinematic study.
+        blocks = layout.blocks(y0s)
+        columns = {
+            "x0": blocks[:, :, X],
+            "y0": blocks[:, :, Y],
+            "theta0": blocks[:, :, THETA],
+            "final_e": done.final_e,
+            "settle_time": done.settle_time,
+            "peak_tau": done.peak_tau,
+            "final_theta_tilde": done.final_theta_tilde,
+        }
+        cells = np.stack([columns[key] for key in self.per_robot], axis=2).reshape(len(runs), -1).tolist()
+        names = [f"{name}_{key}" for name in self.names for key in self.per_robot]
+        empty = np.empty(0)
         rows = []
         for r, run in enumerate(runs):
-            blocks = layout.blocks(y0s[r])
-            values = {
-                "final_e": done.final_e[r],
-                "settle_time": done.settle_time[r],
-                "peak_tau": done.peak_tau[r],
-                "final_theta_tilde": done.final_theta_tilde[r],
-                "x0": blocks[:, X],
-                "y0": blocks[:, Y],
-                "theta0": blocks[:, THETA],
-            }
-            empty = np.empty(0)
-            stopped = Trajectory(empty, empty, int(done.status[r]), float(done.t_stop[r]), int(done.bad_component[r]),
-                                 0, 0, 0, 0.0)  # fmt: skip
+            status, t_stop = int(done.status[r]), float(done.t_stop[r])
+            message = ""
+            if status != FINISHED:
+                stopped = Trajectory(empty, empty, status, t_stop, int(done.bad_component[r]), 0, 0, 0, 0.0)
+                message = failure_message(scenario, layout, stopped)
             row: dict[str, Any] = {
                 "run": run,
-                "status": RUN_STATUS[STATUS_NAMES[stopped.status]],
-                "t_stop": stopped.t_stop,
+                "status": RUN_STATUS[STATUS_NAMES[status]],
+                "t_stop": t_stop,
                 "initial_distance": float(done.initial_distance[r]),
-                "message": failure_message(scenario, layout, stopped),
+                "message": message,
             }
-            for i, name in enumerate(self.names):
-                for key in self.per_robot:
-                    row[f"{name}_{key}"] = float(values[key][i])
+            row.update(zip(names, cells[r], strict=True))
             rows.append(row)
         return rows
 
