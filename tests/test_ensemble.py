@@ -294,17 +294,19 @@ def test_the_robot_lane_loop_compiles_to_vector_instructions(controller):
     fleet, y0 = fleet_arrays(scenario), initial_state(scenario)
     robot = ensemble._robot_lanes
 
-    def one_robot(fleet, y, dy, sig, scr, lo, hi):
+    def one_robot(fleet, arrays, y, dy, sig, scr, lo, hi):
         if fleet.controller == KINEMATIC:
-            robot(KINEMATIC, fleet, 1, lo, hi, y, 0, dy, 0, sig, scr)
+            robot(KINEMATIC, arrays, 1, lo, hi, y, 0, dy, 0, sig, scr)
         elif fleet.controller == DYNAMIC:
-            robot(DYNAMIC, fleet, 1, lo, hi, y, 0, dy, 0, sig, scr)
+            robot(DYNAMIC, arrays, 1, lo, hi, y, 0, dy, 0, sig, scr)
         else:
-            robot(ADAPTIVE, fleet, 1, lo, hi, y, 0, dy, 0, sig, scr)
+            robot(ADAPTIVE, arrays, 1, lo, hi, y, 0, dy, 0, sig, scr)
 
     fresh = njit(nogil=True, error_model="numpy")(one_robot)  # the cached kernel cannot be inspected
     n = y0.size
-    fresh(fleet, np.repeat(y0, L), np.zeros(n * L), np.zeros(4 * ensemble.SIG_ROWS * L),
+    arrays = ensemble.RobotArrays(fleet.parents, fleet.offsets, fleet.gains, fleet.params, fleet.b_inverse,
+                                  fleet.f_threshold)  # fmt: skip
+    fresh(fleet, arrays, np.repeat(y0, L), np.zeros(n * L), np.zeros(4 * ensemble.SIG_ROWS * L),
           np.zeros(ensemble.SCRATCH_ROWS * L), 0, L)  # fmt: skip
     (assembly,) = fresh.inspect_asm().values()
     packed = re.findall(r"\n\s+v\w+pd\s[^\n]*%[yz]mm", assembly)  # packed double arithmetic on 256/512-bit registers

@@ -389,8 +389,20 @@ def _signal_lanes(ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, k
             out[o_rate + k] = stack[uint64(LANES) + k]
 
 
+class RobotArrays(NamedTuple):
+    """What a robot's lane loop reads of the fleet: passing these, not the whole FleetArrays
+    (17 arrays, some 170 machine words), to each robot's call."""
+
+    parents: np.ndarray
+    offsets: np.ndarray
+    gains: np.ndarray
+    params: np.ndarray
+    b_inverse: np.ndarray
+    f_threshold: float
+
+
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _robot_lanes(controller, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
+def _robot_lanes(controller, robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
     """Robot ``i``'s rates and signals in lanes ``lo .. hi-1`` (its leader's are already in ``sig``).
 
     The equations of :func:`leaderfollower.core.closedloop.fleet_rhs`, with the same operations
@@ -399,8 +411,8 @@ def _robot_lanes(controller, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -
     """
     stride = _STRIDES[controller]
     base = REFERENCE_SIZE + i * stride
-    leader = fleet.parents[i]
-    n_robots = fleet.parents.size
+    leader = robot.parents[i]
+    n_robots = robot.parents.size
     o_own = _row(y_row + base)
     o_pose = _row(y_row + (0 if leader < 0 else REFERENCE_SIZE + leader * stride))  # reference: rows 0..2
     o_lead = _row((n_robots if leader < 0 else leader) * SIG_ROWS)
@@ -408,22 +420,22 @@ def _robot_lanes(controller, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -
     o_rate = _row(dy_row + base)
     o_sig = _row(i * SIG_ROWS)
     o_rho = _B_RHO_KIN if controller == KINEMATIC else _B_RHO
-    d_x, d_y = fleet.offsets[i, 0], fleet.offsets[i, 1]
+    d_x, d_y = robot.offsets[i, 0], robot.offsets[i, 1]
     kx, ky, kth, kd, gamma = (
-        fleet.gains[i, 0],
-        fleet.gains[i, 1],
-        fleet.gains[i, 2],
-        fleet.gains[i, 3],
-        fleet.gains[i, 4],
+        robot.gains[i, 0],
+        robot.gains[i, 1],
+        robot.gains[i, 2],
+        robot.gains[i, 3],
+        robot.gains[i, 4],
     )
-    m1, m2, c = fleet.params[i, 0], fleet.params[i, 1], fleet.params[i, 2]
+    m1, m2, c = robot.params[i, 0], robot.params[i, 1], robot.params[i, 2]
     b00, b01, b10, b11 = (
-        fleet.b_inverse[i, 0, 0],
-        fleet.b_inverse[i, 0, 1],
-        fleet.b_inverse[i, 1, 0],
-        fleet.b_inverse[i, 1, 1],
+        robot.b_inverse[i, 0, 0],
+        robot.b_inverse[i, 0, 1],
+        robot.b_inverse[i, 1, 0],
+        robot.b_inverse[i, 1, 1],
     )
-    threshold = fleet.f_threshold
+    threshold = robot.f_threshold
     for k in range(uint64(lo), uint64(hi)):  # gather
         scr[_P + k] = sig[o_ref + _G_P + k]
         scr[_P_DOT + k] = sig[o_ref + _G_P_DOT + k]
@@ -560,18 +572,18 @@ def _robot_lanes(controller, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _kinematic_lanes(fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
-    _robot_lanes(KINEMATIC, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
+def _kinematic_lanes(robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
+    _robot_lanes(KINEMATIC, robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _dynamic_lanes(fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
-    _robot_lanes(DYNAMIC, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
+def _dynamic_lanes(robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
+    _robot_lanes(DYNAMIC, robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _adaptive_lanes(fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
-    _robot_lanes(ADAPTIVE, fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
+def _adaptive_lanes(robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
+    _robot_lanes(ADAPTIVE, robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -625,13 +637,14 @@ def lanes_rhs(fleet: FleetArrays, t, y, y_row: int, dy, dy_row: int, sig, scr, s
         dy[o_dy + _B_Y + k] = v_r * sin_r
         dy[o_dy + _B_TH + k] = sig[o_ref + _G_W + k]
     controller = fleet.controller
+    robot = RobotArrays(fleet.parents, fleet.offsets, fleet.gains, fleet.params, fleet.b_inverse, fleet.f_threshold)
     for i in fleet.order:
         if controller == KINEMATIC:
-            _kinematic_lanes(fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
+            _kinematic_lanes(robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
         elif controller == DYNAMIC:
-            _dynamic_lanes(fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
+            _dynamic_lanes(robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
         else:
-            _adaptive_lanes(fleet, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
+            _adaptive_lanes(robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
 
 
 # --------------------------------------------------------------------------------------------
