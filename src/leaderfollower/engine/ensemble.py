@@ -140,9 +140,10 @@ def borrowed(typingctx, value):
 
     Numba counts references with an atomic increment and decrement of each array argument of a
     function that calls another non-inlined one; its pruning pass leaves those, so every stage
-    paid ~50 of them, on cache lines the threads share (measured: 29 % of the kinematic loop's
-    time). A view without memory info makes them a null test. The caller must keep the owners
-    alive while the views are in use (see :func:`integrate_runs`), and no view may escape.
+    paid some 40 pairs (27 in lanes_rhs alone), on counters the threads share (measured: 29 % of
+    the kinematic loop's time). A view without memory info makes them a null test. The caller
+    must keep the owners alive while the views are in use (see :func:`integrate_runs`), and no
+    view may escape.
     """
 
     def codegen(context, builder, signature, args):
