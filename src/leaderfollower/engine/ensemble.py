@@ -392,7 +392,7 @@ def _signal_lanes(ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, k
 
 class RobotArrays(NamedTuple):
     """What a robot's lane loop reads of the fleet: passing these, not the whole FleetArrays
-    (17 arrays, some 170 machine words), to each robot's call."""
+    (14 arrays and 3 numbers, some 120 machine words), to each robot's call."""
 
     parents: np.ndarray
     offsets: np.ndarray
