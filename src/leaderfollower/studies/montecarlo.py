@@ -192,6 +192,25 @@ class _RunContext:
         self.names = scenario.names
         prefix = f"{self.names[0]}_"
         self.per_robot = [c[len(prefix) :] for c in study_columns(scenario) if c.startswith(prefix)]
+        self.cell_names = [f"{name}_{key}" for name in self.names for key in self.per_robot]
+
+    def _cells(self, values: dict[str, np.ndarray]) -> np.ndarray:
+        """The per-robot cells in the table's order (robot by robot, ``per_robot`` in each), from
+        ``values[key]`` of shape (..., N): shape (..., N * len(per_robot))."""
+        table = np.stack([np.asarray(values[key], dtype=float) for key in self.per_robot], axis=-1)
+        return table.reshape(*table.shape[:-2], -1)
+
+    def _row(self, run: int, status: str, t_stop: float, distance: float, message: str, cells: list) -> dict[str, Any]:
+        """One row of the table: the run's own columns, then its per-robot ``cells``."""
+        row: dict[str, Any] = {
+            "run": run,
+            "status": RUN_STATUS[status],
+            "t_stop": t_stop,
+            "initial_distance": distance,
+            "message": message,
+        }
+        row.update(zip(self.cell_names, cells, strict=True))
+        return row
 
     def row(self, run: int) -> dict[str, Any]:
         """Simulate run ``run`` and return its row of the study's table."""
@@ -219,17 +238,9 @@ class _RunContext:
             scenario.output.settle_tolerance,
         )
         values.update(x0=blocks[:, X], y0=blocks[:, Y], theta0=blocks[:, THETA])
-        row: dict[str, Any] = {
-            "run": run,
-            "status": RUN_STATUS[status],
-            "t_stop": float(trajectory.t_stop),
-            "initial_distance": float(values["initial_distance"]),
-            "message": failure_message(scenario, layout, trajectory),
-        }
-        for i, name in enumerate(self.names):
-            for key in self.per_robot:
-                row[f"{name}_{key}"] = float(values[key][i])
-        return row
+        message = failure_message(scenario, layout, trajectory)
+        distance = float(values["initial_distance"])
+        return self._row(run, status, float(trajectory.t_stop), distance, message, self._cells(values).tolist())
 
     def sampled_row(self, run: int) -> dict[str, Any]:
         """The row of run ``run`` of a scenario with a ``[robot_loop]``: its sampled-data loop."""
@@ -237,17 +248,10 @@ class _RunContext:
         values = result.outcome()
         poses = initial_conditions(self.scenario, self.spec, run)
         values.update(x0=poses[:, 0], y0=poses[:, 1], theta0=poses[:, 2])
-        row: dict[str, Any] = {
-            "run": run,
-            "status": RUN_STATUS[result.status],
-            "t_stop": float(result.t[-1]),
-            "initial_distance": float(values["initial_distance"]),
-            "message": result.message,
-        }
-        for i, name in enumerate(self.names):
-            for key in self.per_robot:
-                row[f"{name}_{key}"] = float(values[key][i])
-        return row
+        distance = float(values["initial_distance"])
+        return self._row(
+            run, result.status, float(result.t[-1]), distance, result.message, self._cells(values).tolist()
+        )
 
     def rows(self, runs: Sequence[int]) -> list[dict[str, Any]]:
         """The rows of runs ``runs``: with the ensemble engine, integrated side by side."""
@@ -259,9 +263,8 @@ class _RunContext:
             layout.blocks(y0)[:, [X, Y, THETA]] = initial_conditions(scenario, self.spec, run)
         tolerance = scenario.output.settle_tolerance
         done = ensemble.simulate_runs(self.fleet, y0s, scenario.sample_times, scenario.solver, tolerance)
-        # The per-robot cells of the whole batch as one (runs, robots * columns) table, converted to
-        # Python floats at once (cell by cell, they took 4 ms of a 62 ms kinematic study of 200
-        # runs on one thread; now 1 ms).
+        # The per-robot cells of the whole batch as one table, converted to Python floats at once
+        # (cell by cell, they took 4 ms of a 62 ms kinematic study of 200 runs on one thread; now 1 ms).
         blocks = layout.blocks(y0s)
         columns = {
             "x0": blocks[:, :, X],
@@ -272,8 +275,7 @@ class _RunContext:
             "peak_tau": done.peak_tau,
             "final_theta_tilde": done.final_theta_tilde,
         }
-        cells = np.stack([columns[key] for key in self.per_robot], axis=2).reshape(len(runs), -1).tolist()
-        names = [f"{name}_{key}" for name in self.names for key in self.per_robot]
+        cells = self._cells(columns).tolist()
         empty = np.empty(0)
         rows = []
         for r, run in enumerate(runs):
@@ -282,15 +284,8 @@ class _RunContext:
             if status != FINISHED:
                 stopped = Trajectory(empty, empty, status, t_stop, int(done.bad_component[r]), 0, 0, 0, 0.0)
                 message = failure_message(scenario, layout, stopped)
-            row: dict[str, Any] = {
-                "run": run,
-                "status": RUN_STATUS[STATUS_NAMES[status]],
-                "t_stop": t_stop,
-                "initial_distance": float(done.initial_distance[r]),
-                "message": message,
-            }
-            row.update(zip(names, cells[r], strict=True))
-            rows.append(row)
+            distance = float(done.initial_distance[r])
+            rows.append(self._row(run, STATUS_NAMES[status], t_stop, distance, message, cells[r]))
         return rows
 
 
