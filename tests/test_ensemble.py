@@ -134,6 +134,8 @@ CASES = {
     "dynamic": lambda paper: _short(paper("paper-pe-dynamic")),
     "adaptive": lambda paper: _short(paper("paper-pe-adaptive"), duration=3.0),
     "random-tree": lambda paper: _short(random_tree_scenario("adaptive", robots=6, seed=4), duration=3.0),
+    # output times 0.7 s apart: an attempt's few sampling lanes defer their dense output (pending tables)
+    "sparse-samples": lambda paper: dataclasses.replace(_short(paper("paper-pe-dynamic")), output=Output(dt=0.7)),
 }
 
 

@@ -25,6 +25,8 @@ vector field computes all lanes at once and LLVM turns the lane loop into vector
   errors and torques, and the final ``|e|``, settling time, peak ``|τ|`` and final ``|Θ̃|`` are
   accumulated exactly as :func:`leaderfollower.engine.results.outcome` computes them from stored
   samples; no trajectory is stored. A study's rows are the compiled engine's to the last bit.
+  When only a few lanes of an attempt passed an output time (the adaptive loop's short steps),
+  their steps wait in pending tables and get their dense output LANES at a time.
 
 Compiled with ``cache=True``: later processes load the machine code (tests/test_ensemble.py
 checks that the lane loop of the compiled kernel holds vector instructions).
@@ -684,8 +686,13 @@ class Workspace(NamedTuple):
     dot_acc: np.ndarray  # (48 rows) the accumulators of _ddot_lanes
     column: np.ndarray  # (n,) one lane's vector, for _start_lane
     acc: np.ndarray  # (N * OUTCOMES, LANES) outcome accumulators
-    lane_float: np.ndarray  # (8, LANES): see LF_*
+    lane_float: np.ndarray  # (5, LANES): see LF_*
     lane_int: np.ndarray  # (8, LANES): see LI_*
+    # The output samples a column's step passed, entry_first .. entry_stop - 1, of lane entry_lane
+    # (in the lanes' tables, the column's own lane; in the pending tables, the lane it came from).
+    entry_lane: np.ndarray  # (LANES,)
+    entry_first: np.ndarray  # (LANES,)
+    entry_stop: np.ndarray  # (LANES,)
 
 
 # rows of lane_float and lane_int
@@ -1115,6 +1122,62 @@ def _flush_samples(fleet, w, slots, tolerance, states_out) -> None:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _sample_entries(fleet, w, src, entries, t_out, tolerance, states_out) -> None:
+    """The output samples of columns ``0 .. entries-1`` of ``src``'s step tables (``w`` itself or
+    the pending tables), from their dense output, queued a slot each (a lane's in time order) and
+    evaluated LANES slots at a time into the accumulators of their lanes in ``w``."""
+    n = src.y.size // LANES
+    slots = 0
+    for e in range(entries):
+        sample, stop, lane = src.entry_first[e], src.entry_stop[e], src.entry_lane[e]
+        t, h = src.lane_float[LF_T, e], src.h[e]
+        while sample < stop:
+            first = slots
+            while slots < LANES and sample < stop:
+                w.x_sample[slots] = (t_out[sample] - t) / h
+                w.t_sample[slots] = t_out[sample]
+                w.slot_lane[slots] = lane
+                w.slot_sample[slots] = sample
+                slots += 1
+                sample += 1
+            _interpolate_slots(src, n, e, first, slots - first)
+            if slots == LANES:
+                _flush_samples(fleet, w, slots, tolerance, states_out)
+                slots = 0
+    if slots > 0:
+        _flush_samples(fleet, w, slots, tolerance, states_out)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _defer(w, pw, k, p) -> None:
+    """Copy what lane ``k``'s dense output needs of its accepted step (its state before and after,
+    its step, stages 0 .. 12 and the samples it passed) into column ``p`` of the pending tables."""
+    n = w.y.size // LANES
+    for j in range(n):
+        q, r = j * LANES + k, j * LANES + p
+        pw.y[r] = w.y[q]
+        pw.y_new[r] = w.y_new[q]
+        pw.h_rows[r] = w.h_rows[q]
+    for j in range((N_STAGES + 1) * n):
+        pw.stages[j * LANES + p] = w.stages[j * LANES + k]
+    pw.h[p] = w.h[k]
+    pw.lane_float[LF_T, p] = w.lane_float[LF_T, k]
+    pw.entry_lane[p] = k
+    pw.entry_first[p] = w.entry_first[k]
+    pw.entry_stop[p] = w.entry_stop[k]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _flush_pending(fleet, w, pw, pending, t_out, tolerance, states_out) -> None:
+    """The dense output of the ``pending`` deferred steps side by side (their three more stages,
+    as in the lanes), then their output samples."""
+    n = w.y.size // LANES
+    _stages(fleet, pw, N_STAGES + 1, N_STAGES_EXTENDED, n, pending)
+    _dense_output(pw, n)
+    _sample_entries(fleet, w, pw, pending, t_out, tolerance, states_out)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _record_states(fleet, w, k, states, t_out, first, stop, tolerance, states_out) -> None:
     """The outcomes of lane ``k``'s run at output samples ``first .. stop-1``, whose states are
     rows ``first ..`` of ``states`` (computed elsewhere), through the sample slots."""
@@ -1233,10 +1296,51 @@ def integrate_runs(
         acc=np.zeros((n_robots * OUTCOMES, LANES)),
         lane_float=np.zeros((5, LANES)),
         lane_int=np.zeros((8, LANES), dtype=np.int64),
+        entry_lane=np.zeros(LANES, dtype=np.int64),
+        entry_first=np.zeros(LANES, dtype=np.int64),
+        entry_stop=np.zeros(LANES, dtype=np.int64),
+    )
+    # The pending tables: accepted steps whose dense output waits until LANES of them are queued
+    # (when few lanes pass an output time in an attempt). Their own step tables; the rest shared.
+    pending_owner = Workspace(
+        y=np.zeros(n * LANES),
+        f=owner.f,
+        y_new=np.zeros(n * LANES),
+        y_stage=owner.y_stage,
+        stages=np.zeros(N_STAGES_EXTENDED * n * LANES),
+        dense=np.zeros(INTERPOLATOR_POWER * n * LANES),
+        sig=owner.sig,
+        scr=owner.scr,
+        stack=owner.stack,
+        known=owner.known,
+        t_eval=owner.t_eval,
+        y_sample=owner.y_sample,
+        dy_sample=owner.dy_sample,
+        t_sample=owner.t_sample,
+        x_sample=owner.x_sample,
+        slot_norms=owner.slot_norms,
+        slot_lane=owner.slot_lane,
+        slot_sample=owner.slot_sample,
+        h=np.zeros(LANES),
+        h_rows=np.zeros(n * LANES),
+        mask=owner.mask,
+        sum5=owner.sum5,
+        sum3=owner.sum3,
+        err5=owner.err5,
+        err3=owner.err3,
+        dot_acc=owner.dot_acc,
+        column=owner.column,
+        acc=owner.acc,
+        lane_float=np.zeros((5, LANES)),
+        lane_int=owner.lane_int,
+        entry_lane=np.zeros(LANES, dtype=np.int64),
+        entry_first=np.zeros(LANES, dtype=np.int64),
+        entry_stop=np.zeros(LANES, dtype=np.int64),
     )
     # Every array below is a borrowed view (see borrowed): the arguments' owners are the caller's,
     # the workspace's is kept alive by the _keep_alive call after the loop.
     w = borrowed(owner)
+    pw = borrowed(pending_owner)
     fleet = borrowed(fleet)
     y0s, t_out, out_int, out_float, out_robot = borrowed((y0s, t_out, out_int, out_float, out_robot))
     states_out = borrowed(states_out)
@@ -1244,6 +1348,7 @@ def integrate_runs(
     y, f, y_new, stages = w.y, w.f, w.y_new, w.stages
     next_run = 0
     active = 0
+    pending = 0  # columns of the pending tables in use
 
     while True:
         # Prepare every active lane's attempt; retire finished lanes, refilling or compacting.
@@ -1258,6 +1363,9 @@ def integrate_runs(
                 flags = li[LI_FLAGS, k]
                 if flags & FLAG_FRESH:  # the start of a step (dop853.integrate's outer loop)
                     if active < ALONE_BELOW and next_run >= runs:
+                        if pending > 0:  # its deferred samples first: a lane's are in time order
+                            _flush_pending(fleet, w, pw, pending, t_out, tolerance, states_out)
+                            pending = 0
                         _finish_alone(fleet, w, k, t_out, t_end, rtol, atol, bound, max_steps, tolerance, states_out)
                     elif li[LI_ACCEPTED, k] >= max_steps:
                         li[LI_STATUS, k] = TOO_MANY_STEPS
@@ -1280,6 +1388,9 @@ def integrate_runs(
                         lf[LF_H_ABS, k] = abs(t_new - t)
                         li[LI_FLAGS, k] = flags & FLAG_REJECTED
             if li[LI_STATUS, k] != RUNNING:
+                if pending > 0:  # deferred samples go to their lanes before a lane is retired or moved
+                    _flush_pending(fleet, w, pw, pending, t_out, tolerance, states_out)
+                    pending = 0
                 if li[LI_SAMPLE, k] == 0:  # stopped within its first step: y0 is its sample at t_out[0]
                     _record_initial(fleet, w, k, y0s, t_out, tolerance, states_out)
                 _retire_lane(w, k, out_int, out_float, out_robot)
@@ -1310,8 +1421,10 @@ def integrate_runs(
 
         # SciPy's error norm, then each lane's own accept/reject and next step size.
         _error_sums(w, n, rtol, atol)
-        any_sample = False
+        sampled = 0  # accepted lanes whose step passed an output time
         for k in range(active):
+            w.entry_lane[k] = k
+            w.entry_first[k] = w.entry_stop[k] = 0
             li[LI_NFEV, k] += N_STAGES
             e5 = np.sqrt(w.sum5[k]) ** 2
             e3 = np.sqrt(w.sum3[k]) ** 2
@@ -1341,43 +1454,39 @@ def integrate_runs(
                 flags |= FLAG_ACCEPT
                 w.mask[k] = 1.0
                 sample = li[LI_SAMPLE, k]
-                if sample < n_out and t_out[sample] <= lf[LF_T_NEW, k]:
-                    any_sample = True
+                stop = sample
+                while stop < n_out and t_out[stop] <= lf[LF_T_NEW, k]:
+                    stop += 1
+                if stop > sample:
+                    w.entry_first[k], w.entry_stop[k] = sample, stop
+                    li[LI_SAMPLE, k] = stop
                     li[LI_NFEV, k] += N_STAGES_EXTENDED - N_STAGES - 1
+                    sampled += 1
             else:
                 lf[LF_H_ABS, k] *= max(MIN_FACTOR, SAFETY * error_norm**ERROR_EXPONENT)
                 flags |= FLAG_REJECTED
                 li[LI_REJECTED, k] += 1
             li[LI_FLAGS, k] = flags
 
-        if any_sample:
-            # Dense output: three more stages, for all lanes at once; then the output times the
-            # accepted lanes passed, queued a slot each (a lane's in time order) and evaluated
-            # LANES slots at a time.
+        if 2 * sampled > LANES:
+            # Most lanes passed an output time: three more stages for all lanes at once, DOP853's
+            # dense output, then the samples (after those still pending: a lane's in time order).
+            if pending > 0:
+                _flush_pending(fleet, w, pw, pending, t_out, tolerance, states_out)
+                pending = 0
             _stages(fleet, w, N_STAGES + 1, N_STAGES_EXTENDED, n, active)
             _dense_output(w, n)
-            slots = 0
+            _sample_entries(fleet, w, w, active, t_out, tolerance, states_out)
+        elif sampled > 0:
+            # A few did (the adaptive loop's short steps): their steps wait in the pending tables,
+            # whose dense output is computed LANES steps at a time, not for every lane each time.
+            if pending + sampled > LANES:
+                _flush_pending(fleet, w, pw, pending, t_out, tolerance, states_out)
+                pending = 0
             for k in range(active):
-                if w.mask[k] == 0.0:
-                    continue
-                t, t_new, h = lf[LF_T, k], lf[LF_T_NEW, k], w.h[k]
-                sample = li[LI_SAMPLE, k]
-                while sample < n_out and t_out[sample] <= t_new:
-                    first = slots
-                    while slots < LANES and sample < n_out and t_out[sample] <= t_new:
-                        w.x_sample[slots] = (t_out[sample] - t) / h
-                        w.t_sample[slots] = t_out[sample]
-                        w.slot_lane[slots] = k
-                        w.slot_sample[slots] = sample
-                        slots += 1
-                        sample += 1
-                    _interpolate_slots(w, n, k, first, slots - first)
-                    if slots == LANES:
-                        _flush_samples(fleet, w, slots, tolerance, states_out)
-                        slots = 0
-                li[LI_SAMPLE, k] = sample
-            if slots > 0:
-                _flush_samples(fleet, w, slots, tolerance, states_out)
+                if w.entry_stop[k] > w.entry_first[k]:
+                    _defer(w, pw, k, pending)
+                    pending += 1
 
         # Accepted lanes move on; a state past the bound stops its run (dop853.integrate's checks).
         mask = w.mask
@@ -1401,6 +1510,7 @@ def integrate_runs(
             elif lf[LF_T, k] >= t_end:
                 li[LI_STATUS, k] = FINISHED
     _keep_alive(owner)
+    _keep_alive(pending_owner)
 
 
 # --------------------------------------------------------------------------------------------
