@@ -337,10 +337,17 @@ def ensemble_throughput(runs: int) -> None:
     cores = os.cpu_count() or 1
     print(
         f"8. ensemble engine ({ensemble.LANES} lanes), {runs} runs, rtol 1e-6, paper poses +- 3 m / +- 3.14 rad, "
-        f"{cores} threads, robot-s per wall second (best of 2), ratios to dop853.integrate on the same runs"
+        f"{cores} threads, robot-s per wall second (best of {ENSEMBLE_PASSES[0]} to {ENSEMBLE_PASSES[1]} "
+        f"interleaved passes, {ENSEMBLE_BUDGET:.0f} s per case), ratios to dop853.integrate on the same runs"
     )
     for controller, duration in (("kinematic", 30.0), ("dynamic", 30.0), ("dynamic", 100.0), ("adaptive", 30.0)):
         _ensemble_case(controller, duration, runs, cores)
+
+
+# The VM's speed varies by up to 2x within a minute: each case takes the best of several passes
+# (each pass times every engine once, in turn), as many as fit in the budget, within these bounds.
+ENSEMBLE_PASSES = (2, 8)
+ENSEMBLE_BUDGET = 30.0
 
 
 def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> None:
@@ -383,8 +390,13 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
     ensemble.simulate_runs(fleet, y0s[:2], times, solver)  # compile / load the cache
     montecarlo(dataclasses.replace(scenario, montecarlo=dataclasses.replace(spec, runs=2)), workers=1)
     best = {"integrate": np.inf, "ensemble": np.inf, "montecarlo ensemble": np.inf, "montecarlo compiled": np.inf}
+    passes = 0
+    began = time.perf_counter()
     with ThreadPoolExecutor(cores) as pool:
-        for _ in range(2):
+        while passes < ENSEMBLE_PASSES[1] and (
+            passes < ENSEMBLE_PASSES[0] or time.perf_counter() - began < ENSEMBLE_BUDGET
+        ):
+            passes += 1
             start = time.perf_counter()
             list(pool.map(scalar, range(runs)))
             best["integrate"] = min(best["integrate"], time.perf_counter() - start)
@@ -404,7 +416,7 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
         f"   {controller:9s} {duration:5.0f} s   integrate {base:8.3g}   ensemble {rate['ensemble']:8.3g} "
         f"({rate['ensemble'] / base:4.2f}x)   montecarlo --engine ensemble {rate['montecarlo ensemble']:8.3g} "
         f"({rate['montecarlo ensemble'] / base:4.2f}x), compiled {rate['montecarlo compiled']:8.3g} "
-        f"({rate['montecarlo compiled'] / base:4.2f}x)   same steps {100 * same:.1f}%"
+        f"({rate['montecarlo compiled'] / base:4.2f}x)   same steps {100 * same:.1f}%   ({passes} passes)"
     )
     if controller == "adaptive":  # a study cannot end before its slowest run
         slowest = np.argsort(steps[:, 0])[-max(1, runs // 20) :]
