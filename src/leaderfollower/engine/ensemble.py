@@ -1121,6 +1121,24 @@ def _flush_samples(fleet, w, slots, tolerance, states_out) -> None:
     _record_samples(fleet, w, slots, tolerance, states_out)
 
 
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _queue_slot(w, slot, time, lane, sample) -> int:
+    """Queue output sample ``sample`` (at ``time``) of lane ``lane`` in slot ``slot``; the next slot."""
+    w.t_sample[slot] = time
+    w.slot_lane[slot] = lane
+    w.slot_sample[slot] = sample
+    return slot + 1
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _flush_full(fleet, w, slots, tolerance, states_out) -> int:
+    """Evaluate the queued slots when all LANES are taken; the slots still queued."""
+    if slots < LANES:
+        return slots
+    _flush_samples(fleet, w, slots, tolerance, states_out)
+    return 0
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _sample_entries(fleet, w, src, entries, t_out, tolerance, states_out) -> None:
     """The output samples of columns ``0 .. entries-1`` of ``src``'s step tables (``w`` itself or
@@ -1135,15 +1153,10 @@ def _sample_entries(fleet, w, src, entries, t_out, tolerance, states_out) -> Non
             first = slots
             while slots < LANES and sample < stop:
                 w.x_sample[slots] = (t_out[sample] - t) / h
-                w.t_sample[slots] = t_out[sample]
-                w.slot_lane[slots] = lane
-                w.slot_sample[slots] = sample
-                slots += 1
+                slots = _queue_slot(w, slots, t_out[sample], lane, sample)
                 sample += 1
             _interpolate_slots(src, n, e, first, slots - first)
-            if slots == LANES:
-                _flush_samples(fleet, w, slots, tolerance, states_out)
-                slots = 0
+            slots = _flush_full(fleet, w, slots, tolerance, states_out)
     if slots > 0:
         _flush_samples(fleet, w, slots, tolerance, states_out)
 
@@ -1185,13 +1198,8 @@ def _record_states(fleet, w, k, states, t_out, first, stop, tolerance, states_ou
     for sample in range(first, stop):
         for j in range(states.shape[1]):
             w.y_sample[j * LANES + slots] = states[sample, j]
-        w.t_sample[slots] = t_out[sample]
-        w.slot_lane[slots] = k
-        w.slot_sample[slots] = sample
-        slots += 1
-        if slots == LANES:
-            _flush_samples(fleet, w, slots, tolerance, states_out)
-            slots = 0
+        slots = _queue_slot(w, slots, t_out[sample], k, sample)
+        slots = _flush_full(fleet, w, slots, tolerance, states_out)
     if slots > 0:
         _flush_samples(fleet, w, slots, tolerance, states_out)
 
