@@ -306,9 +306,7 @@ def test_the_robot_lane_loop_compiles_to_vector_instructions(controller):
 
     fresh = njit(nogil=True, error_model="numpy")(one_robot)  # the cached kernel cannot be inspected
     n = y0.size
-    arrays = ensemble.RobotArrays(fleet.parents, fleet.offsets, fleet.gains, fleet.params, fleet.b_inverse,
-                                  fleet.f_threshold)  # fmt: skip
-    fresh(fleet, arrays, np.repeat(y0, L), np.zeros(n * L), np.zeros(4 * ensemble.SIG_ROWS * L),
+    fresh(fleet, ensemble.robot_arrays(fleet), np.repeat(y0, L), np.zeros(n * L), np.zeros(4 * ensemble.SIG_ROWS * L),
           np.zeros(ensemble.SCRATCH_ROWS * L), 0, L)  # fmt: skip
     (assembly,) = fresh.inspect_asm().values()
     packed = re.findall(r"\n\s+v\w+pd\s[^\n]*%[yz]mm", assembly)  # packed double arithmetic on 256/512-bit registers

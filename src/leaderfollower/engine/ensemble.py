@@ -405,6 +405,12 @@ class RobotArrays(NamedTuple):
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def robot_arrays(fleet: FleetArrays) -> RobotArrays:
+    """The :class:`RobotArrays` of ``fleet``."""
+    return RobotArrays(fleet.parents, fleet.offsets, fleet.gains, fleet.params, fleet.b_inverse, fleet.f_threshold)
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _robot_lanes(controller, robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
     """Robot ``i``'s rates and signals in lanes ``lo .. hi-1`` (its leader's are already in ``sig``).
 
@@ -640,7 +646,7 @@ def lanes_rhs(fleet: FleetArrays, t, y, y_row: int, dy, dy_row: int, sig, scr, s
         dy[o_dy + _B_Y + k] = v_r * sin_r
         dy[o_dy + _B_TH + k] = sig[o_ref + _G_W + k]
     controller = fleet.controller
-    robot = RobotArrays(fleet.parents, fleet.offsets, fleet.gains, fleet.params, fleet.b_inverse, fleet.f_threshold)
+    robot = robot_arrays(fleet)
     for i in fleet.order:
         if controller == KINEMATIC:
             _kinematic_lanes(robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
@@ -656,7 +662,8 @@ def lanes_rhs(fleet: FleetArrays, t, y, y_row: int, dy, dy_row: int, sig, scr, s
 
 
 class Workspace(NamedTuple):
-    """The arrays of one batch's lanes (allocated once per call of :func:`integrate_runs`)."""
+    """The arrays of one batch's lanes (allocated once per call of :func:`integrate_runs`, by
+    :func:`workspaces`)."""
 
     y: np.ndarray  # (n rows) state of each lane
     f: np.ndarray  # (n rows) ẏ at that state
@@ -1240,14 +1247,67 @@ def _finish_alone(fleet, w, k, t_out, t_end, rtol, atol, bound, max_steps, toler
     lf[LF_T, k] = t_stop
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
-def _keep_alive(owner: Workspace) -> None:
-    """Nothing: a use of ``owner`` after the last use of its borrowed views."""
+def workspaces(fleet: FleetArrays, n: int) -> tuple[Workspace, Workspace]:
+    """The tables of one call of :func:`integrate_runs` for states of ``n`` components: the
+    lanes', and the pending tables, where accepted steps wait for their dense output until LANES
+    of them are queued (when few lanes pass an output time in an attempt). The pending tables
+    have their own step tables and share the rest."""
+    rows, depth = n * LANES, max(fleet.stack.shape[0], 1)
+    lanes = Workspace(
+        y=np.zeros(rows),
+        f=np.zeros(rows),
+        y_new=np.zeros(rows),
+        y_stage=np.zeros(rows),
+        stages=np.zeros(N_STAGES_EXTENDED * rows),
+        dense=np.zeros(INTERPOLATOR_POWER * rows),
+        sig=np.zeros((fleet.parents.size + 1) * SIG_ROWS * LANES),
+        scr=np.zeros(SCRATCH_ROWS * LANES),
+        stack=np.zeros(2 * depth * LANES),
+        known=np.zeros(3 * depth),
+        t_eval=np.zeros(LANES),
+        y_sample=np.zeros(rows),
+        dy_sample=np.zeros(rows),
+        t_sample=np.zeros(LANES),
+        x_sample=np.zeros(LANES),
+        slot_norms=np.zeros(3 * LANES),
+        slot_lane=np.zeros(LANES, dtype=np.int64),
+        slot_sample=np.zeros(LANES, dtype=np.int64),
+        h=np.zeros(LANES),
+        h_rows=np.zeros(rows),
+        mask=np.zeros(LANES),
+        sum5=np.zeros(LANES),
+        sum3=np.zeros(LANES),
+        err5=np.zeros(rows),
+        err3=np.zeros(rows),
+        dot_acc=np.zeros(48 * LANES),
+        column=np.zeros(n),
+        acc=np.zeros((fleet.parents.size * OUTCOMES, LANES)),
+        lane_float=np.zeros((5, LANES)),
+        lane_int=np.zeros((8, LANES), dtype=np.int64),
+        entry_lane=np.arange(LANES, dtype=np.int64),  # each column holds its own lane's step
+        entry_first=np.zeros(LANES, dtype=np.int64),
+        entry_stop=np.zeros(LANES, dtype=np.int64),
+    )
+    pending = lanes._replace(
+        y=np.zeros(rows),
+        y_new=np.zeros(rows),
+        stages=np.zeros(N_STAGES_EXTENDED * rows),
+        dense=np.zeros(INTERPOLATOR_POWER * rows),
+        h=np.zeros(LANES),
+        h_rows=np.zeros(rows),
+        lane_float=np.zeros((5, LANES)),
+        entry_lane=np.zeros(LANES, dtype=np.int64),
+        entry_first=np.zeros(LANES, dtype=np.int64),
+        entry_stop=np.zeros(LANES, dtype=np.int64),
+    )
+    return lanes, pending
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def integrate_runs(
     fleet: FleetArrays,
+    lanes: Workspace,
+    pending_tables: Workspace,
     y0s: np.ndarray,
     t_out: np.ndarray,
     rtol: float,
@@ -1266,89 +1326,16 @@ def integrate_runs(
     status, bad component, nfev, accepted, rejected, samples), ``out_float`` (R, 2: t_stop,
     initial distance) and ``out_robot`` (R, N, 4: final |e|, settling time below ``tolerance``,
     peak |τ|, final |Θ̃|). ``states_out`` (R, T, n) receives the sampled states when it has R
-    rows (for tests; pass shape (0, 0, 0) otherwise).
+    rows (for tests; pass shape (0, 0, 0) otherwise). ``lanes`` and ``pending_tables`` are the
+    workspaces of :func:`workspaces`.
     """
     n = y0s.shape[1]
     runs = y0s.shape[0]
-    n_robots = fleet.parents.size
     n_out = t_out.size
     t0, t_end = t_out[0], t_out[-1]
-    owner = Workspace(
-        y=np.zeros(n * LANES),
-        f=np.zeros(n * LANES),
-        y_new=np.zeros(n * LANES),
-        y_stage=np.zeros(n * LANES),
-        stages=np.zeros(N_STAGES_EXTENDED * n * LANES),
-        dense=np.zeros(INTERPOLATOR_POWER * n * LANES),
-        sig=np.zeros((n_robots + 1) * SIG_ROWS * LANES),
-        scr=np.zeros(SCRATCH_ROWS * LANES),
-        stack=np.zeros(2 * max(fleet.stack.shape[0], 1) * LANES),
-        known=np.zeros(3 * max(fleet.stack.shape[0], 1)),
-        t_eval=np.zeros(LANES),
-        y_sample=np.zeros(n * LANES),
-        dy_sample=np.zeros(n * LANES),
-        t_sample=np.zeros(LANES),
-        x_sample=np.zeros(LANES),
-        slot_norms=np.zeros(3 * LANES),
-        slot_lane=np.zeros(LANES, dtype=np.int64),
-        slot_sample=np.zeros(LANES, dtype=np.int64),
-        h=np.zeros(LANES),
-        h_rows=np.zeros(n * LANES),
-        mask=np.zeros(LANES),
-        sum5=np.zeros(LANES),
-        sum3=np.zeros(LANES),
-        err5=np.zeros(n * LANES),
-        err3=np.zeros(n * LANES),
-        dot_acc=np.zeros(48 * LANES),
-        column=np.zeros(n),
-        acc=np.zeros((n_robots * OUTCOMES, LANES)),
-        lane_float=np.zeros((5, LANES)),
-        lane_int=np.zeros((8, LANES), dtype=np.int64),
-        entry_lane=np.zeros(LANES, dtype=np.int64),
-        entry_first=np.zeros(LANES, dtype=np.int64),
-        entry_stop=np.zeros(LANES, dtype=np.int64),
-    )
-    # The pending tables: accepted steps whose dense output waits until LANES of them are queued
-    # (when few lanes pass an output time in an attempt). Their own step tables; the rest shared.
-    pending_owner = Workspace(
-        y=np.zeros(n * LANES),
-        f=owner.f,
-        y_new=np.zeros(n * LANES),
-        y_stage=owner.y_stage,
-        stages=np.zeros(N_STAGES_EXTENDED * n * LANES),
-        dense=np.zeros(INTERPOLATOR_POWER * n * LANES),
-        sig=owner.sig,
-        scr=owner.scr,
-        stack=owner.stack,
-        known=owner.known,
-        t_eval=owner.t_eval,
-        y_sample=owner.y_sample,
-        dy_sample=owner.dy_sample,
-        t_sample=owner.t_sample,
-        x_sample=owner.x_sample,
-        slot_norms=owner.slot_norms,
-        slot_lane=owner.slot_lane,
-        slot_sample=owner.slot_sample,
-        h=np.zeros(LANES),
-        h_rows=np.zeros(n * LANES),
-        mask=owner.mask,
-        sum5=owner.sum5,
-        sum3=owner.sum3,
-        err5=owner.err5,
-        err3=owner.err3,
-        dot_acc=owner.dot_acc,
-        column=owner.column,
-        acc=owner.acc,
-        lane_float=np.zeros((5, LANES)),
-        lane_int=owner.lane_int,
-        entry_lane=np.zeros(LANES, dtype=np.int64),
-        entry_first=np.zeros(LANES, dtype=np.int64),
-        entry_stop=np.zeros(LANES, dtype=np.int64),
-    )
-    # Every array below is a borrowed view (see borrowed): the arguments' owners are the caller's,
-    # the workspace's is kept alive by the _keep_alive call after the loop.
-    w = borrowed(owner)
-    pw = borrowed(pending_owner)
+    # Every array below is a borrowed view (see borrowed) of an argument: its owner is the caller's.
+    w = borrowed(lanes)
+    pw = borrowed(pending_tables)
     fleet = borrowed(fleet)
     y0s, t_out, out_int, out_float, out_robot = borrowed((y0s, t_out, out_int, out_float, out_robot))
     states_out = borrowed(states_out)
@@ -1431,7 +1418,6 @@ def integrate_runs(
         _error_sums(w, n, rtol, atol)
         sampled = 0  # accepted lanes whose step passed an output time
         for k in range(active):
-            w.entry_lane[k] = k
             w.entry_first[k] = w.entry_stop[k] = 0
             li[LI_NFEV, k] += N_STAGES
             e5 = np.sqrt(w.sum5[k]) ** 2
@@ -1517,8 +1503,6 @@ def integrate_runs(
                 li[LI_BAD, k] = bad
             elif lf[LF_T, k] >= t_end:
                 li[LI_STATUS, k] = FINISHED
-    _keep_alive(owner)
-    _keep_alive(pending_owner)
 
 
 # --------------------------------------------------------------------------------------------
@@ -1575,6 +1559,7 @@ def simulate_runs(
     states = np.full((runs, times.size, n), np.nan) if keep_states else np.zeros((0, 0, 0))
     integrate_runs(
         fleet,
+        *workspaces(fleet, n),
         y0s,
         times,
         float(solver.rtol),
