@@ -20,7 +20,9 @@ from leaderfollower.scenario.bundled import bundled_scenario
 from leaderfollower.scenario.types import MonteCarlo, Output
 from leaderfollower.studies.montecarlo import (
     initial_conditions,
+    initial_poses,
     montecarlo,
+    run_generator,
     run_scenario,
     slowest_results,
     write_study,
@@ -55,6 +57,27 @@ def test_initial_conditions_are_uniform_within_the_spreads(short):
     assert np.abs(draws[..., 0].mean()) < 0.15
     assert draws[..., 0].std() == pytest.approx(spec.position_spread / np.sqrt(3), rel=0.05)
     assert not np.allclose(draws[0], draws[1])  # runs differ
+
+
+@pytest.mark.parametrize("seed", [0, 1, 7, 2**32 - 1, 2**32, 2**40 + 3])
+def test_a_runs_generator_is_default_rng_of_seed_and_run(seed):
+    # the documented stream of run k: numpy.random.default_rng([seed, k]), also where the
+    # fast path (one 32-bit word each) does not apply
+    for run in (0, 1, 12345, 2**32 - 1, 2**32, 2**33 + 5):
+        expected = np.random.default_rng([seed, run]).uniform(-1.0, 1.0, size=(5, 3))
+        assert np.array_equal(run_generator(seed, run).uniform(-1.0, 1.0, size=(5, 3)), expected)
+
+
+def test_the_initial_poses_of_a_batch_are_each_runs_own(short):
+    spec = short.montecarlo
+    runs = [3, 0, 11, 5]
+    poses = initial_poses(short, spec, runs)
+    nominal = np.array([(r.initial.x, r.initial.y, r.initial.theta) for r in short.robots])
+    spread = np.array([spec.position_spread, spec.position_spread, spec.heading_spread])
+    for row, run in zip(poses, runs, strict=True):
+        draws = np.random.default_rng([spec.seed, run]).uniform(-1.0, 1.0, size=nominal.shape)
+        assert np.array_equal(row, nominal + draws * spread)
+        assert np.array_equal(row, initial_conditions(short, spec, run))
 
 
 def test_same_seed_gives_an_identical_table_whatever_the_threads(short, tmp_path):

@@ -39,7 +39,7 @@ from typing import NamedTuple
 
 import numpy as np
 from llvmlite import ir
-from numba import njit, types, uint64
+from numba import int64, njit, types, uint64
 from numba.core import cgutils
 from numba.extending import intrinsic
 
@@ -1050,10 +1050,10 @@ def _interpolate_slots(w, n, k, first, count) -> None:
     loop over them vectorises)."""
     dense, y, out, xs = w.dense, w.y, w.y_sample, w.x_sample
     for j in range(n):
-        o = j * LANES
+        o = _row(j)  # unsigned: with a signed row offset, the stores below compiled to scatters
         c6, c5, c4 = dense[(6 * n + j) * LANES + k], dense[(5 * n + j) * LANES + k], dense[(4 * n + j) * LANES + k]
         c3, c2, c1 = dense[(3 * n + j) * LANES + k], dense[(2 * n + j) * LANES + k], dense[(n + j) * LANES + k]
-        c0, y0 = dense[o + k], y[o + k]
+        c0, y0 = dense[j * LANES + k], y[j * LANES + k]
         for q in range(uint64(first), uint64(first + count)):
             x = xs[q]
             x1 = 1.0 - x
@@ -1152,17 +1152,24 @@ def _sample_entries(fleet, w, src, entries, t_out, tolerance, states_out) -> Non
     the pending tables), from their dense output, queued a slot each (a lane's in time order) and
     evaluated LANES slots at a time into the accumulators of their lanes in ``w``."""
     n = src.y.size // LANES
+    x_sample, t_sample, slot_lane, slot_sample = w.x_sample, w.t_sample, w.slot_lane, w.slot_sample
     slots = 0
     for e in range(entries):
         sample, stop, lane = src.entry_first[e], src.entry_stop[e], src.entry_lane[e]
         t, h = src.lane_float[LF_T, e], src.h[e]
         while sample < stop:
             first = slots
-            while slots < LANES and sample < stop:
-                w.x_sample[slots] = (t_out[sample] - t) / h
-                slots = _queue_slot(w, slots, t_out[sample], lane, sample)
-                sample += 1
-            _interpolate_slots(src, n, e, first, slots - first)
+            take = min(LANES - slots, stop - sample)
+            # unsigned indices: with signed ones, this loop compiled to gathers and scatters
+            for q in range(uint64(first), uint64(first + take)):
+                at = t_out[uint64(sample) + (q - uint64(first))]
+                x_sample[q] = (at - t) / h
+                t_sample[q] = at
+                slot_lane[q] = lane
+                slot_sample[q] = sample + int64(q - uint64(first))
+            slots += take
+            sample += take
+            _interpolate_slots(src, n, e, first, take)
             slots = _flush_full(fleet, w, slots, tolerance, states_out)
     if slots > 0:
         _flush_samples(fleet, w, slots, tolerance, states_out)
