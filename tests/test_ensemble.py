@@ -313,6 +313,28 @@ def test_the_robot_lane_loop_compiles_to_vector_instructions(controller):
     assert len(packed) > 50, "the lane loop was not vectorised"
 
 
+def test_the_sample_loops_store_contiguously_without_scatters(paper):
+    """The dense output's interpolation and the sample queue write whole vectors: with a signed
+    row offset or signed slot indices, LLVM had compiled their stores to scatters (and the queue's
+    loads to gathers), 1.6x slower for a full set of slots."""
+    scenario = paper("paper-pe-dynamic", rtol=1e-6, atol=1e-8)
+    fleet, y0 = fleet_arrays(scenario), initial_state(scenario)
+    lanes, _ = ensemble.workspaces(fleet, y0.size)
+    interpolate = njit(nogil=True, error_model="numpy")(ensemble._interpolate_slots.py_func)
+    interpolate(lanes, y0.size, 3, 2, 11)
+    queue = njit(nogil=True, error_model="numpy")(ensemble._queue_step_samples.py_func)
+    t_out = np.linspace(0.0, 1.0, 40)
+    queue(lanes.x_sample, lanes.t_sample, lanes.slot_lane, lanes.slot_sample, t_out, 2, 11, 5, 3, 0.1, 0.5)
+    np.testing.assert_array_equal(lanes.t_sample[2:13], t_out[5:16])
+    np.testing.assert_array_equal(lanes.slot_sample[2:13], np.arange(5, 16))
+    np.testing.assert_array_equal(lanes.x_sample[2:13], (t_out[5:16] - 0.1) / 0.5)
+    assert np.all(lanes.slot_lane[2:13] == 3)
+    for fresh in (interpolate, queue):  # fresh copies: the cached kernels cannot be inspected
+        (assembly,) = fresh.inspect_asm().values()
+        assert re.search(r"\n\s+vmovupd\s[^\n]*%[yz]mm", assembly), f"{fresh.__name__}: no vector stores"
+        assert not re.search(r"vp?(scatter|gather)", assembly), f"{fresh.__name__}: scatters or gathers"
+
+
 def test_borrowed_views_share_memory_and_count_no_references():
     """``borrowed`` gives views of the same memory with a null memory-info pointer (Numba's
     increments and decrements then test for null instead of touching a shared counter), for an

@@ -1129,15 +1129,6 @@ def _flush_samples(fleet, w, slots, tolerance, states_out) -> None:
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _queue_slot(w, slot, time, lane, sample) -> int:
-    """Queue output sample ``sample`` (at ``time``) of lane ``lane`` in slot ``slot``; the next slot."""
-    w.t_sample[slot] = time
-    w.slot_lane[slot] = lane
-    w.slot_sample[slot] = sample
-    return slot + 1
-
-
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _flush_full(fleet, w, slots, tolerance, states_out) -> int:
     """Evaluate the queued slots when all LANES are taken; the slots still queued."""
     if slots < LANES:
@@ -1147,12 +1138,24 @@ def _flush_full(fleet, w, slots, tolerance, states_out) -> int:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _queue_step_samples(x_sample, t_sample, slot_lane, slot_sample, t_out, first, take, sample, lane, t, h) -> None:
+    """Queue output samples ``sample .. sample+take-1`` of lane ``lane``, whose step from ``t``
+    is ``h``, in slots ``first ..``: their times, and their fractions of the step. The indices
+    are unsigned: with signed ones, this loop compiled to gathers and scatters."""
+    for q in range(uint64(first), uint64(first + take)):
+        at = t_out[uint64(sample) + (q - uint64(first))]
+        x_sample[q] = (at - t) / h
+        t_sample[q] = at
+        slot_lane[q] = lane
+        slot_sample[q] = sample + int64(q - uint64(first))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _sample_entries(fleet, w, src, entries, t_out, tolerance, states_out) -> None:
     """The output samples of columns ``0 .. entries-1`` of ``src``'s step tables (``w`` itself or
     the pending tables), from their dense output, queued a slot each (a lane's in time order) and
     evaluated LANES slots at a time into the accumulators of their lanes in ``w``."""
     n = src.y.size // LANES
-    x_sample, t_sample, slot_lane, slot_sample = w.x_sample, w.t_sample, w.slot_lane, w.slot_sample
     slots = 0
     for e in range(entries):
         sample, stop, lane = src.entry_first[e], src.entry_stop[e], src.entry_lane[e]
@@ -1160,13 +1163,9 @@ def _sample_entries(fleet, w, src, entries, t_out, tolerance, states_out) -> Non
         while sample < stop:
             first = slots
             take = min(LANES - slots, stop - sample)
-            # unsigned indices: with signed ones, this loop compiled to gathers and scatters
-            for q in range(uint64(first), uint64(first + take)):
-                at = t_out[uint64(sample) + (q - uint64(first))]
-                x_sample[q] = (at - t) / h
-                t_sample[q] = at
-                slot_lane[q] = lane
-                slot_sample[q] = sample + int64(q - uint64(first))
+            _queue_step_samples(
+                w.x_sample, w.t_sample, w.slot_lane, w.slot_sample, t_out, first, take, sample, lane, t, h
+            )
             slots += take
             sample += take
             _interpolate_slots(src, n, e, first, take)
@@ -1212,8 +1211,9 @@ def _record_states(fleet, w, k, states, t_out, first, stop, tolerance, states_ou
     for sample in range(first, stop):
         for j in range(states.shape[1]):
             w.y_sample[j * LANES + slots] = states[sample, j]
-        slots = _queue_slot(w, slots, t_out[sample], k, sample)
-        slots = _flush_full(fleet, w, slots, tolerance, states_out)
+        # its state is given: the fraction of a step (t = 0, h = 1) is not used
+        _queue_step_samples(w.x_sample, w.t_sample, w.slot_lane, w.slot_sample, t_out, slots, 1, sample, k, 0.0, 1.0)
+        slots = _flush_full(fleet, w, slots + 1, tolerance, states_out)
     if slots > 0:
         _flush_samples(fleet, w, slots, tolerance, states_out)
 
