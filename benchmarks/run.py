@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 import sys
 import time
@@ -400,9 +401,13 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
             start = time.perf_counter()
             list(pool.map(scalar, range(runs)))
             best["integrate"] = min(best["integrate"], time.perf_counter() - start)
-            start = time.perf_counter()
+            start, stamp = time.perf_counter(), ensemble.time_stamp()
             list(pool.map(lanes_batch, chunks))
-            best["ensemble"] = min(best["ensemble"], time.perf_counter() - start)
+            wall, ended = time.perf_counter() - start, ensemble.time_stamp()
+            if wall < best["ensemble"]:  # the share of this pass's wall time after 95 % of runs had ended
+                retired = np.sort(np.concatenate([lanes[b.start].retired_at for b in chunks]))
+                last_share = (ended - retired[math.ceil(0.95 * runs) - 1]) / (ended - stamp)
+            best["ensemble"] = min(best["ensemble"], wall)
             for engine in ("ensemble", "compiled"):
                 start = time.perf_counter()
                 montecarlo(scenario, workers=cores, engine=engine)
@@ -418,6 +423,7 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
         f"({rate['montecarlo ensemble'] / base:4.2f}x), compiled {rate['montecarlo compiled']:8.3g} "
         f"({rate['montecarlo compiled'] / base:4.2f}x)   same steps {100 * same:.1f}%   ({passes} passes)"
     )
+    print(f"   {'':9s}          the ensemble's last 5% of runs to end: {100 * last_share:.0f}% of its wall time")
     if controller == "adaptive":  # a study cannot end before its slowest run
         slowest = np.argsort(steps[:, 0])[-max(1, runs // 20) :]
         start = time.perf_counter()

@@ -288,6 +288,21 @@ def test_montecarlo_rows_of_both_engines_agree(case, paper):
         montecarlo(scenario, engine="fast")
 
 
+def test_every_run_is_time_stamped_when_it_ends(paper):
+    """``retired_at`` (for the benchmark's share of wall time in a study's last runs): every run's
+    stamp lies within the call, both for runs that end in the lanes and for the last ones, which
+    end in the scalar engine after them."""
+    scenario = _short(paper("paper-pe-dynamic"), "kinematic", duration=3.0)
+    fleet, y0s = fleet_arrays(scenario), _initial_states(scenario, 20)
+    before = ensemble.time_stamp()
+    done = ensemble.simulate_runs(fleet, y0s, scenario.sample_times, scenario.solver)
+    after = ensemble.time_stamp()
+    assert np.all((before < done.retired_at) & (done.retired_at < after))
+    assert np.unique(done.retired_at).size == done.retired_at.size
+    # runs 16..19 start in lanes freed by the first 16, so each ends after some run of those
+    assert np.all(done.retired_at[16:] > done.retired_at[:16].min())
+
+
 @pytest.mark.parametrize("controller", [KINEMATIC, DYNAMIC, ADAPTIVE])
 def test_the_robot_lane_loop_compiles_to_vector_instructions(controller):
     """LLVM vectorises the lane loop only when its accesses are analysable (unsigned indices,

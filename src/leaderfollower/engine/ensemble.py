@@ -121,6 +121,26 @@ def fma(typingctx, a, b, c):
     return signature, codegen
 
 
+@intrinsic
+def cycle_counter(typingctx):
+    """The processor's time-stamp counter (LLVM's ``llvm.readcyclecounter``): when each run
+    retires, so that a benchmark can tell how much of a study's wall time its last runs take.
+    Timing only: no result depends on it."""
+
+    def codegen(context, builder, sig, args):
+        counter = ir.IntType(64)
+        function = builder.module.declare_intrinsic("llvm.readcyclecounter", (), ir.FunctionType(counter, []))
+        return builder.call(function, [])
+
+    return types.int64(), codegen
+
+
+@njit(cache=True, nogil=True)
+def time_stamp() -> int:
+    """The time-stamp counter now, in the units of :attr:`EnsembleRuns.retired_at`."""
+    return cycle_counter()
+
+
 def _without_meminfo(context, builder, value_type, value):
     """``value`` with every array in it (itself, or the members of a tuple) pointing at the same
     data through a null memory-info pointer: an array nobody counts references to."""
@@ -206,8 +226,8 @@ _STRIDES = np.array(STRIDE)
 OUT_FINAL_E, OUT_SETTLE, OUT_PEAK_TAU, OUT_THETA_TILDE = 0, 1, 2, 3
 OUTCOMES = 4
 # Integer results per run.
-RES_STATUS, RES_BAD, RES_NFEV, RES_ACCEPTED, RES_REJECTED, RES_SAMPLES = 0, 1, 2, 3, 4, 5
-INT_RESULTS = 6
+RES_STATUS, RES_BAD, RES_NFEV, RES_ACCEPTED, RES_REJECTED, RES_SAMPLES, RES_RETIRED = 0, 1, 2, 3, 4, 5, 6
+INT_RESULTS = 7
 # Float results per run.
 RES_T_STOP, RES_DISTANCE = 0, 1
 FLOAT_RESULTS = 2
@@ -619,12 +639,17 @@ def _errors_lanes(fleet: FleetArrays, y, sig, lo: int, hi: int) -> None:
 
 
 # Each piece of the vector field is a function of its own: with all of them inlined into one, the
-# function took minutes to compile. The split does not remove Numba's increments and decrements of
-# the array arguments (27 pairs per call of lanes_rhs): integrate_runs passes borrowed views, on
-# which they are null tests (see borrowed).
+# function took minutes to compile. A function that calls others keeps Numba's increment and
+# decrement of every array of its arguments, on entry and on return (26 pairs for lanes_rhs, 51
+# for _flush_samples): integrate_runs passes borrowed views, on which they are null tests (see
+# borrowed), but still calls. So the small functions that call others once an attempt or more
+# (lanes_rhs, _stages, _combine, _error_sums, _flush_samples) are inlined at Numba's level: they
+# have no entry and return of their own. The kinematic loop is 15 % faster (47 against 55 ms for
+# 200 runs, 1 thread, 3 of 3 pairs), the dynamic loop about 5 % (5 of 6 pairs), the adaptive one
+# unchanged; the first, uncached compilation takes 118 instead of 105 s.
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def lanes_rhs(fleet: FleetArrays, t, y, y_row: int, dy, dy_row: int, sig, scr, stack, known, lo: int, hi: int) -> None:
     """``ẏ`` of lanes ``lo .. hi-1``, each lane at its own time ``t[k]``.
 
@@ -798,6 +823,7 @@ def _retire_lane(w, k, out_int, out_float, out_robot) -> None:
     out_int[run, RES_ACCEPTED] = li[LI_ACCEPTED, k]
     out_int[run, RES_REJECTED] = li[LI_REJECTED, k]
     out_int[run, RES_SAMPLES] = li[LI_SAMPLE, k]
+    out_int[run, RES_RETIRED] = cycle_counter()
     out_float[run, RES_T_STOP] = lf[LF_T, k]
     out_float[run, RES_DISTANCE] = lf[LF_DISTANCE, k] if li[LI_SAMPLE, k] > 0 else np.nan
     for i in range(out_robot.shape[1]):
@@ -976,7 +1002,7 @@ def _ddot(x: np.ndarray) -> float:
     return dot
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _combine(stages, n, count, weights, y, h_rows, out) -> None:
     """``out = y + np.dot(stages[:count].T, weights[:count]) * h`` per lane, as SciPy forms it
     (``h_rows``: each lane's step in every row)."""
@@ -991,7 +1017,7 @@ def _width(active: int) -> int:
     return min(LANES, (active + 3) & -4)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _stages(fleet, w, first, last, n, active) -> None:
     """Stages ``first .. last-1`` of every active lane: their states, then the vector field."""
     for s in range(first, last):
@@ -1001,7 +1027,7 @@ def _stages(fleet, w, first, last, n, active) -> None:
         lanes_rhs(fleet, w.t_eval, w.y_stage, 0, w.stages, s * n, w.sig, w.scr, w.stack, w.known, 0, _width(active))
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _error_sums(w, n, rtol, atol) -> None:
     """Per lane, the squared norms of SciPy's 5th- and 3rd-order error estimates, scaled: the
     ``np.dot`` of the stages with E5 and E3, divided by the scale, then ``ddot`` of each with
@@ -1116,7 +1142,7 @@ def _record_samples(fleet, w, slots, tolerance, states_out) -> None:
                 states_out[run, w.slot_sample[q], j] = y[j * LANES + q]
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _flush_samples(fleet, w, slots, tolerance, states_out) -> None:
     """The vector field at the ``slots`` interpolated samples, side by side, then each sample's
     outcomes into its lane's accumulators, in the order the samples were queued (per lane, time
@@ -1329,8 +1355,8 @@ def integrate_runs(
 ) -> None:
     """Integrate every run of ``y0s`` (R, n) from ``t_out[0]`` to ``t_out[-1]``, LANES at a time.
 
-    Each run follows dop853.integrate's rules on its own; per run it writes ``out_int`` (R, 6:
-    status, bad component, nfev, accepted, rejected, samples), ``out_float`` (R, 2: t_stop,
+    Each run follows dop853.integrate's rules on its own; per run it writes ``out_int`` (R, 7:
+    status, bad component, nfev, accepted, rejected, samples, time stamp at its end), ``out_float`` (R, 2: t_stop,
     initial distance) and ``out_robot`` (R, N, 4: final |e|, settling time below ``tolerance``,
     peak |τ|, final |Θ̃|). ``states_out`` (R, T, n) receives the sampled states when it has R
     rows (for tests; pass shape (0, 0, 0) otherwise). ``lanes`` and ``pending_tables`` are the
@@ -1533,6 +1559,7 @@ class EnsembleRuns:
     settle_time: np.ndarray  # (R, N), NaN: never settled, or the run did not finish
     peak_tau: np.ndarray  # (R, N)
     final_theta_tilde: np.ndarray  # (R, N), NaN unless adaptive
+    retired_at: np.ndarray  # (R,) time_stamp() when the run ended (timing only)
     states: np.ndarray | None  # (R, T, n) sampled states when asked for (tests), else None
 
 
@@ -1592,5 +1619,6 @@ def simulate_runs(
         settle_time=out_robot[:, :, OUT_SETTLE].copy(),
         peak_tau=out_robot[:, :, OUT_PEAK_TAU].copy(),
         final_theta_tilde=out_robot[:, :, OUT_THETA_TILDE].copy(),
+        retired_at=out_int[:, RES_RETIRED].copy(),
         states=states if keep_states else None,
     )
