@@ -423,7 +423,10 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
         f"({rate['montecarlo ensemble'] / base:4.2f}x), compiled {rate['montecarlo compiled']:8.3g} "
         f"({rate['montecarlo compiled'] / base:4.2f}x)   same steps {100 * same:.1f}%   ({passes} passes)"
     )
-    print(f"   {'':9s}          the ensemble's last 5% of runs to end: {100 * last_share:.0f}% of its wall time")
+    share = "not measured here (no cycle counter)"
+    if ensemble.HAS_TIME_STAMPS:
+        share = f"{100 * last_share:.0f}% of its wall time"
+    print(f"   {'':9s}          the ensemble's last 5% of runs to end: {share}")
     if controller == "adaptive":  # a study cannot end before its slowest run
         slowest = np.argsort(steps[:, 0])[-max(1, runs // 20) :]
         start = time.perf_counter()

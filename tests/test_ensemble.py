@@ -288,6 +288,7 @@ def test_montecarlo_rows_of_both_engines_agree(case, paper):
         montecarlo(scenario, engine="fast")
 
 
+@pytest.mark.skipif(not ensemble.HAS_TIME_STAMPS, reason="no user-mode cycle counter on this processor")
 def test_every_run_is_time_stamped_when_it_ends(paper):
     """``retired_at`` (for the benchmark's share of wall time in a study's last runs): every run's
     stamp lies within the call, both for runs that end in the lanes and for the last ones, which

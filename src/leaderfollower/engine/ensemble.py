@@ -34,6 +34,7 @@ checks that the lane loop of the compiled kernel holds vector instructions).
 
 from __future__ import annotations
 
+import platform
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -121,14 +122,21 @@ def fma(typingctx, a, b, c):
     return signature, codegen
 
 
+HAS_TIME_STAMPS = platform.machine().lower() in ("x86_64", "amd64")
+"""Whether :func:`cycle_counter` reads a counter: x86-64's ``rdtsc`` works in user mode; the
+cycle counters of other processors (AArch64's ``pmccntr_el0``) may trap there."""
+
+
 @intrinsic
 def cycle_counter(typingctx):
-    """The processor's time-stamp counter (LLVM's ``llvm.readcyclecounter``): when each run
-    retires, so that a benchmark can tell how much of a study's wall time its last runs take.
-    Timing only: no result depends on it."""
+    """The processor's time-stamp counter (LLVM's ``llvm.readcyclecounter``; 0 where not
+    HAS_TIME_STAMPS): when each run retires, so that a benchmark can tell how much of a study's
+    wall time its last runs take. Timing only: no result depends on it."""
 
     def codegen(context, builder, sig, args):
         counter = ir.IntType(64)
+        if not HAS_TIME_STAMPS:
+            return ir.Constant(counter, 0)
         function = builder.module.declare_intrinsic("llvm.readcyclecounter", (), ir.FunctionType(counter, []))
         return builder.call(function, [])
 
