@@ -391,6 +391,7 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
     ensemble.simulate_runs(fleet, y0s[:2], times, solver)  # compile / load the cache
     montecarlo(dataclasses.replace(scenario, montecarlo=dataclasses.replace(spec, runs=2)), workers=1)
     best = {"integrate": np.inf, "ensemble": np.inf, "montecarlo ensemble": np.inf, "montecarlo compiled": np.inf}
+    last_share = np.nan  # of the ensemble's wall time, after 95 % of its runs had ended
     passes = 0
     began = time.perf_counter()
     with ThreadPoolExecutor(cores) as pool:
@@ -404,7 +405,7 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
             start, stamp = time.perf_counter(), ensemble.time_stamp()
             list(pool.map(lanes_batch, chunks))
             wall, ended = time.perf_counter() - start, ensemble.time_stamp()
-            if wall < best["ensemble"]:  # the share of this pass's wall time after 95 % of runs had ended
+            if wall < best["ensemble"] and ensemble.HAS_TIME_STAMPS:  # its wall time after 95 % of runs ended
                 retired = np.sort(np.concatenate([lanes[b.start].retired_at for b in chunks]))
                 last_share = (ended - retired[math.ceil(0.95 * runs) - 1]) / (ended - stamp)
             best["ensemble"] = min(best["ensemble"], wall)
