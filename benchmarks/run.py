@@ -405,7 +405,7 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
             start, stamp = time.perf_counter(), ensemble.time_stamp()
             list(pool.map(lanes_batch, chunks))
             wall, ended = time.perf_counter() - start, ensemble.time_stamp()
-            if wall < best["ensemble"] and ensemble.HAS_TIME_STAMPS:  # its wall time after 95 % of runs ended
+            if wall < best["ensemble"] and ensemble.HAS_TIME_STAMPS:  # else the stamps are 0
                 retired = np.sort(np.concatenate([lanes[b.start].retired_at for b in chunks]))
                 last_share = (ended - retired[math.ceil(0.95 * runs) - 1]) / (ended - stamp)
             best["ensemble"] = min(best["ensemble"], wall)
@@ -424,9 +424,7 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
         f"({rate['montecarlo ensemble'] / base:4.2f}x), compiled {rate['montecarlo compiled']:8.3g} "
         f"({rate['montecarlo compiled'] / base:4.2f}x)   same steps {100 * same:.1f}%   ({passes} passes)"
     )
-    share = "not measured here (no cycle counter)"
-    if ensemble.HAS_TIME_STAMPS:
-        share = f"{100 * last_share:.0f}% of its wall time"
+    share = "not measured (no cycle counter)" if np.isnan(last_share) else f"{100 * last_share:.0f}% of its wall time"
     print(f"   {'':9s}          the ensemble's last 5% of runs to end: {share}")
     if controller == "adaptive":  # a study cannot end before its slowest run
         slowest = np.argsort(steps[:, 0])[-max(1, runs // 20) :]

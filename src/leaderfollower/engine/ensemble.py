@@ -1364,11 +1364,11 @@ def integrate_runs(
     """Integrate every run of ``y0s`` (R, n) from ``t_out[0]`` to ``t_out[-1]``, LANES at a time.
 
     Each run follows dop853.integrate's rules on its own; per run it writes ``out_int`` (R, 7:
-    status, bad component, nfev, accepted, rejected, samples, time stamp at its end), ``out_float`` (R, 2: t_stop,
-    initial distance) and ``out_robot`` (R, N, 4: final |e|, settling time below ``tolerance``,
-    peak |τ|, final |Θ̃|). ``states_out`` (R, T, n) receives the sampled states when it has R
-    rows (for tests; pass shape (0, 0, 0) otherwise). ``lanes`` and ``pending_tables`` are the
-    workspaces of :func:`workspaces`.
+    status, bad component, nfev, accepted, rejected, samples, time stamp at its end),
+    ``out_float`` (R, 2: t_stop, initial distance) and ``out_robot`` (R, N, 4: final |e|,
+    settling time below ``tolerance``, peak |τ|, final |Θ̃|). ``states_out`` (R, T, n) receives
+    the sampled states when it has R rows (for tests; pass shape (0, 0, 0) otherwise). ``lanes``
+    and ``pending_tables`` are the workspaces of :func:`workspaces`.
     """
     n = y0s.shape[1]
     runs = y0s.shape[0]
