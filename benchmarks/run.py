@@ -356,7 +356,7 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
 
     from leaderfollower.engine import dop853, ensemble
     from leaderfollower.engine.fleet import state_layout
-    from leaderfollower.studies.montecarlo import batches, initial_conditions
+    from leaderfollower.studies.montecarlo import initial_conditions
 
     scenario = paper(f"paper-pe-{'adaptive' if controller == 'adaptive' else 'dynamic'}", 1e-6, 1e-8)
     spec = MonteCarlo(runs=runs, seed=1, position_spread=3.0, heading_spread=3.14)
@@ -382,12 +382,6 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
                                   solver.divergence_bound, solver.max_steps, states)  # fmt: skip
         steps[run] = result[5], result[6]
 
-    chunks = list(batches(runs, cores, "ensemble"))  # a generator: consumed by each pass
-    lanes = {}
-
-    def lanes_batch(batch: range) -> None:
-        lanes[batch.start] = ensemble.simulate_runs(fleet, y0s[batch.start : batch.stop], times, solver)
-
     ensemble.simulate_runs(fleet, y0s[:2], times, solver)  # compile / load the cache
     montecarlo(dataclasses.replace(scenario, montecarlo=dataclasses.replace(spec, runs=2)), workers=1)
     best = {"integrate": np.inf, "ensemble": np.inf, "montecarlo ensemble": np.inf, "montecarlo compiled": np.inf}
@@ -403,19 +397,17 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
             list(pool.map(scalar, range(runs)))
             best["integrate"] = min(best["integrate"], time.perf_counter() - start)
             start, stamp = time.perf_counter(), ensemble.time_stamp()
-            list(pool.map(lanes_batch, chunks))
+            lanes = ensemble.simulate_runs(fleet, y0s, times, solver, threads=cores)  # one queue for all
             wall, ended = time.perf_counter() - start, ensemble.time_stamp()
             if wall < best["ensemble"] and ensemble.HAS_TIME_STAMPS:  # else the stamps are 0
-                retired = np.sort(np.concatenate([lanes[b.start].retired_at for b in chunks]))
+                retired = np.sort(lanes.retired_at)
                 last_share = (ended - retired[math.ceil(0.95 * runs) - 1]) / (ended - stamp)
             best["ensemble"] = min(best["ensemble"], wall)
             for engine in ("ensemble", "compiled"):
                 start = time.perf_counter()
                 montecarlo(scenario, workers=cores, engine=engine)
                 best[f"montecarlo {engine}"] = min(best[f"montecarlo {engine}"], time.perf_counter() - start)
-    accepted = np.concatenate([lanes[b.start].accepted for b in chunks])
-    rejected = np.concatenate([lanes[b.start].rejected for b in chunks])
-    same = np.mean((accepted == steps[:, 0]) & (rejected == steps[:, 1]))
+    same = np.mean((lanes.accepted == steps[:, 0]) & (lanes.rejected == steps[:, 1]))
     rate = {name: runs * len(scenario.robots) * duration / wall for name, wall in best.items()}
     base = rate["integrate"]
     print(

@@ -156,9 +156,11 @@ def test_interrupting_a_study_keeps_the_runs_finished_so_far(short):
         if done == 3:
             raise KeyboardInterrupt
 
-    study = montecarlo(short, runs=40, workers=2, on_run=stop_after_three)
+    # the ensemble's threads take runs as their lanes free up: those under way when the study
+    # stops (at most 2 threads' lanes, and the runs that ended before this thread saw them) end
+    study = montecarlo(short, runs=400, workers=2, on_run=stop_after_three)
     assert study.interrupted
-    assert 3 <= len(study.rows) < 40
+    assert 3 <= len(study.rows) < 400
     assert calls == list(range(1, len(study.rows) + 1))  # every kept run reported once
     assert [row["run"] for row in study.rows] == sorted(row["run"] for row in study.rows)
 

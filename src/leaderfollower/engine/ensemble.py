@@ -35,6 +35,7 @@ checks that the lane loop of the compiled kernel holds vector instructions).
 from __future__ import annotations
 
 import platform
+import threading
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -61,6 +62,7 @@ from leaderfollower.core.layout import (
     X,
     Y,
 )
+from leaderfollower.engine._atomic import compare_exchange, load_acquire, publish, store_release
 from leaderfollower.engine.dop853 import DIVERGED as DIVERGED
 from leaderfollower.engine.dop853 import (
     E3,
@@ -216,6 +218,14 @@ costs about as much for a few lanes as for all of them: measured best at 4 or fe
 study, 1.52x integrate against 1.13x at 2 or fewer and 1.52x at 8 or fewer)."""
 
 RUNNING = -1  # lane status while its run is under way (the others are dop853's codes)
+NOT_STARTED = -2  # status of a run no lane took: its study stopped first
+
+# The run queue that the threads of one call share, an int64 array: the next run to take, how many
+# runs' initial states are written (the count published by the thread that writes them), and a
+# stop flag; and each run's mark in ``ended``: 1 once its results are written, 2 once read.
+Q_NEXT, Q_PUBLISHED, Q_STOP = 0, 1, 2
+QUEUE_SIZE = 3
+ENDED, HARVESTED = 1, 2
 
 # Every lane array is flat: row r of a (rows, LANES) table holds elements r * LANES ... r * LANES +
 # LANES - 1, and lane loops index it with unsigned integers. Both matter to LLVM: a signed index
@@ -806,6 +816,25 @@ def _start_lane(fleet, w, k, run, y0s, t0, t_end, rtol, atol) -> None:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _claim(queue) -> int:
+    """The next run whose initial state is published, taken for this thread (no other takes it),
+    or -1 when none is published yet or the call stops."""
+    while load_acquire(queue, Q_STOP) == 0:
+        run = load_acquire(queue, Q_NEXT)
+        if run >= load_acquire(queue, Q_PUBLISHED):
+            return -1
+        if compare_exchange(queue, Q_NEXT, run, run + 1):
+            return run
+    return -1
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _exhausted(queue, runs: int) -> bool:
+    """Whether no run is left for any thread to take: all taken, or the call stops."""
+    return load_acquire(queue, Q_STOP) != 0 or load_acquire(queue, Q_NEXT) >= runs
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _move_lane(w, src: int, dst: int) -> None:
     """Copy everything that persists between attempts from lane ``src`` to lane ``dst``."""
     for j in range(w.y.size // LANES):
@@ -820,8 +849,9 @@ def _move_lane(w, src: int, dst: int) -> None:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _retire_lane(w, k, out_int, out_float, out_robot) -> None:
-    """Write the results of lane ``k``'s finished run."""
+def _retire_lane(w, k, out_int, out_float, out_robot, ended) -> None:
+    """Write the results of lane ``k``'s finished run, then mark it ended (``ended[run] = 1``,
+    with release: a thread that reads the mark with acquire sees the results)."""
     li, lf = w.lane_int, w.lane_float
     run = li[LI_RUN, k]
     status = li[LI_STATUS, k]
@@ -839,6 +869,7 @@ def _retire_lane(w, k, out_int, out_float, out_robot) -> None:
             out_robot[run, i, q] = w.acc[i * OUTCOMES + q, k]
         if status != FINISHED:
             out_robot[run, i, OUT_SETTLE] = np.nan  # as results.outcome: no settling time unless ok
+    store_release(ended, run, ENDED)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -1360,15 +1391,20 @@ def integrate_runs(
     out_float: np.ndarray,
     out_robot: np.ndarray,
     states_out: np.ndarray,
+    queue: np.ndarray,
+    ended: np.ndarray,
 ) -> None:
-    """Integrate every run of ``y0s`` (R, n) from ``t_out[0]`` to ``t_out[-1]``, LANES at a time.
+    """Integrate the runs of ``y0s`` (R, n) that this thread takes from ``queue``, from
+    ``t_out[0]`` to ``t_out[-1]``, LANES at a time; return when its lanes are empty and no run
+    is published for it (see :class:`RunQueue`: several threads can share one queue).
 
     Each run follows dop853.integrate's rules on its own; per run it writes ``out_int`` (R, 7:
     status, bad component, nfev, accepted, rejected, samples, time stamp at its end),
     ``out_float`` (R, 2: t_stop, initial distance) and ``out_robot`` (R, N, 4: final |e|,
-    settling time below ``tolerance``, peak |τ|, final |Θ̃|). ``states_out`` (R, T, n) receives
-    the sampled states when it has R rows (for tests; pass shape (0, 0, 0) otherwise). ``lanes``
-    and ``pending_tables`` are the workspaces of :func:`workspaces`.
+    settling time below ``tolerance``, peak |τ|, final |Θ̃|), then marks it in ``ended`` (R,).
+    ``states_out`` (R, T, n) receives the sampled states when it has R rows (for tests; pass
+    shape (0, 0, 0) otherwise). ``lanes`` and ``pending_tables`` are the workspaces of
+    :func:`workspaces`, the thread's own.
     """
     n = y0s.shape[1]
     runs = y0s.shape[0]
@@ -1379,26 +1415,29 @@ def integrate_runs(
     pw = borrowed(pending_tables)
     fleet = borrowed(fleet)
     y0s, t_out, out_int, out_float, out_robot = borrowed((y0s, t_out, out_int, out_float, out_robot))
-    states_out = borrowed(states_out)
+    states_out, queue, ended = borrowed((states_out, queue, ended))
     lf, li = w.lane_float, w.lane_int
     y, f, y_new, stages = w.y, w.f, w.y_new, w.stages
-    next_run = 0
     active = 0
     pending = 0  # columns of the pending tables in use
 
     while True:
         # Prepare every active lane's attempt; retire finished lanes, refilling or compacting.
         k = 0
-        while k < active or (active < LANES and next_run < runs):
-            if k >= active:  # an empty lane and a run waiting: start it
-                _start_lane(fleet, w, active, next_run, y0s, t0, t_end, rtol, atol)
-                next_run += 1
-                active += 1
+        takes = True  # whether a run may be published for this thread (asked again every attempt)
+        while k < active or (active < LANES and takes):
+            if k >= active:  # an empty lane: start the next run, if one is published
+                run = _claim(queue)
+                if run < 0:
+                    takes = False
+                else:
+                    _start_lane(fleet, w, active, run, y0s, t0, t_end, rtol, atol)
+                    active += 1
                 continue
             if li[LI_STATUS, k] == RUNNING:
                 flags = li[LI_FLAGS, k]
                 if flags & FLAG_FRESH:  # the start of a step (dop853.integrate's outer loop)
-                    if active < ALONE_BELOW and next_run >= runs:
+                    if active < ALONE_BELOW and _exhausted(queue, runs):
                         if pending > 0:  # its deferred samples first: a lane's are in time order
                             _flush_pending(fleet, w, pw, pending, t_out, tolerance, states_out)
                             pending = 0
@@ -1429,11 +1468,12 @@ def integrate_runs(
                     pending = 0
                 if li[LI_SAMPLE, k] == 0:  # stopped within its first step: y0 is its sample at t_out[0]
                     _record_initial(fleet, w, k, y0s, t_out, tolerance, states_out)
-                _retire_lane(w, k, out_int, out_float, out_robot)
-                if next_run < runs:
-                    _start_lane(fleet, w, k, next_run, y0s, t0, t_end, rtol, atol)
-                    next_run += 1
+                _retire_lane(w, k, out_int, out_float, out_robot, ended)
+                run = _claim(queue) if takes else -1
+                if run >= 0:
+                    _start_lane(fleet, w, k, run, y0s, t0, t_end, rtol, atol)
                 else:
+                    takes = False
                     active -= 1
                     if k < active:
                         _move_lane(w, active, k)
@@ -1571,6 +1611,159 @@ class EnsembleRuns:
     states: np.ndarray | None  # (R, T, n) sampled states when asked for (tests), else None
 
 
+@njit(cache=True, nogil=True)
+def _harvest(ended: np.ndarray, out: np.ndarray) -> int:
+    """The runs marked ended since the last harvest, into ``out``; their count. One thread
+    harvests a queue: it reads each mark with acquire (so the run's results are visible to it)
+    and marks the run read."""
+    count = 0
+    for run in range(ended.size):
+        if load_acquire(ended, run) == ENDED:
+            ended[run] = HARVESTED
+            out[count] = run
+            count += 1
+    return count
+
+
+class RunQueue:
+    """Runs of one fleet integrated by the lanes of one or more threads, which take them in order
+    from one queue as their initial states are published. A thread whose lanes free up takes the
+    next run, so the threads end together, and the call drains its lanes once, not once a batch
+    (adaptive study of 200 runs on 2 threads: 9.5 s as 2 batches, 12.9 s as 4).
+
+    Write initial states into rows of :attr:`y0s` and :meth:`publish` them; :meth:`start`
+    threads (or :meth:`work` in the calling one); :meth:`harvest` gives the runs ended since it
+    was last asked, whose :meth:`results` are then final; :meth:`stop` leaves the runs not taken
+    (status NOT_STARTED) and lets the runs under way end; :meth:`wait` for the threads to end.
+    """
+
+    def __init__(
+        self,
+        fleet: FleetArrays,
+        runs: int,
+        n: int,
+        times: np.ndarray,
+        solver: Solver,
+        settle_tolerance: float = SETTLE_TOLERANCE,
+        keep_states: bool = False,
+    ) -> None:
+        if not np.array_equal(fleet.velocity_map, np.tile(np.eye(2), (fleet.parents.size, 1, 1))):
+            raise ValueError("the ensemble engine integrates the paper's body coordinates only (velocity_map = I)")
+        self.fleet = fleet
+        self.times = np.ascontiguousarray(times, dtype=float)
+        self.solver = solver
+        self.settle_tolerance = float(settle_tolerance)
+        self.keep_states = keep_states
+        self.y0s = np.zeros((runs, n))
+        self.out_int = np.zeros((runs, INT_RESULTS), dtype=np.int64)
+        self.out_int[:, RES_STATUS] = NOT_STARTED
+        self.out_int[:, RES_BAD] = -1
+        self.out_float = np.full((runs, FLOAT_RESULTS), np.nan)
+        self.out_robot = np.full((runs, fleet.parents.size, OUTCOMES), np.nan)
+        self.states = np.full((runs, self.times.size, n), np.nan) if keep_states else np.zeros((0, 0, 0))
+        self.queue = np.zeros(QUEUE_SIZE, dtype=np.int64)
+        self.ended = np.zeros(runs, dtype=np.int64)
+        self._harvested = np.zeros(runs, dtype=np.int64)
+        self._changed = threading.Condition()  # a publish, a stop, a thread's end
+        self._threads: list[threading.Thread] = []
+        self._working = 0
+        self._errors: list[BaseException] = []
+
+    @property
+    def taken(self) -> int:
+        """Runs the threads have taken so far."""
+        return int(self.queue[Q_NEXT])
+
+    def publish(self, count: int) -> None:
+        """Rows ``0 .. count-1`` of :attr:`y0s` hold their runs' initial states: threads may take them."""
+        publish(self.queue, Q_PUBLISHED, count)
+        with self._changed:
+            self._changed.notify_all()
+
+    def stop(self) -> None:
+        """Take no more runs; those under way end (their results are kept)."""
+        publish(self.queue, Q_STOP, 1)
+        with self._changed:
+            self._changed.notify_all()
+
+    def _exhausted(self) -> bool:
+        return bool(self.queue[Q_STOP]) or self.queue[Q_NEXT] >= self.y0s.shape[0]
+
+    def _more(self) -> bool:
+        return self._exhausted() or self.queue[Q_NEXT] < self.queue[Q_PUBLISHED]
+
+    def work(self) -> None:
+        """Integrate runs in this thread, with lanes of its own, until none is left to take."""
+        fleet = self.fleet._replace(stack=np.empty_like(self.fleet.stack))  # its signal workspace
+        tables = workspaces(fleet, self.y0s.shape[1])
+        solver = self.solver
+        arguments = (float(solver.rtol), float(solver.atol), float(solver.divergence_bound), int(solver.max_steps))
+        while True:
+            integrate_runs(
+                fleet, *tables, self.y0s, self.times, *arguments, self.settle_tolerance,
+                self.out_int, self.out_float, self.out_robot, self.states, self.queue, self.ended,
+            )  # fmt: skip
+            with self._changed:  # its lanes are empty: wait for more runs, or end
+                self._changed.wait_for(self._more)
+                if self._exhausted():
+                    return
+
+    def _thread(self) -> None:
+        try:
+            self.work()
+        except BaseException as error:  # raised again by wait
+            self._errors.append(error)
+        finally:
+            with self._changed:
+                self._working -= 1
+                self._changed.notify_all()
+
+    def start(self, threads: int) -> None:
+        """Start ``threads`` threads (daemons) working on the queue."""
+        for _ in range(threads):
+            thread = threading.Thread(target=self._thread, name="leaderfollower-lanes", daemon=True)
+            with self._changed:
+                self._working += 1
+            self._threads.append(thread)
+            thread.start()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Wait until every thread started has ended (at most ``timeout`` s); whether they have.
+        Raises what a thread raised."""
+        with self._changed:
+            ended = self._changed.wait_for(lambda: self._working == 0, timeout)
+        if ended:
+            for thread in self._threads:
+                thread.join()
+            if self._errors:
+                raise self._errors[0]
+        return ended
+
+    def harvest(self) -> np.ndarray:
+        """Indices of the runs ended since the last call (from one thread), whose results are final."""
+        return self._harvested[: _harvest(self.ended, self._harvested)].copy()
+
+    def results(self, runs: np.ndarray | slice = slice(None)) -> EnsembleRuns:
+        """What the runs ``runs`` (indices into :attr:`y0s`) gave, as copies."""
+        out_int, out_float, out_robot = self.out_int[runs], self.out_float[runs], self.out_robot[runs]
+        return EnsembleRuns(
+            status=out_int[:, RES_STATUS].copy(),
+            t_stop=out_float[:, RES_T_STOP].copy(),
+            bad_component=out_int[:, RES_BAD].copy(),
+            nfev=out_int[:, RES_NFEV].copy(),
+            accepted=out_int[:, RES_ACCEPTED].copy(),
+            rejected=out_int[:, RES_REJECTED].copy(),
+            samples=out_int[:, RES_SAMPLES].copy(),
+            initial_distance=out_float[:, RES_DISTANCE].copy(),
+            final_e=out_robot[:, :, OUT_FINAL_E].copy(),
+            settle_time=out_robot[:, :, OUT_SETTLE].copy(),
+            peak_tau=out_robot[:, :, OUT_PEAK_TAU].copy(),
+            final_theta_tilde=out_robot[:, :, OUT_THETA_TILDE].copy(),
+            retired_at=out_int[:, RES_RETIRED].copy(),
+            states=self.states[runs].copy() if self.keep_states else None,
+        )
+
+
 def simulate_runs(
     fleet: FleetArrays,
     y0s: np.ndarray,
@@ -1578,55 +1771,22 @@ def simulate_runs(
     solver: Solver,
     settle_tolerance: float = SETTLE_TOLERANCE,
     keep_states: bool = False,
+    threads: int = 1,
 ) -> EnsembleRuns:
     """Integrate the runs ``y0s`` (R, n) of one fleet over ``times`` and return their outcomes.
 
     Every run takes the steps :func:`leaderfollower.engine.dop853.integrate` takes for it alone
     (to rounding), and its outcomes are those of :func:`leaderfollower.engine.results.outcome` on
-    its samples at ``times``, with ``settle_tolerance``. Releases the GIL: call it from several
-    threads with different runs to use several cores.
+    its samples at ``times``, with ``settle_tolerance``. ``threads`` threads share the runs (1:
+    the calling thread alone); the results do not depend on how many.
     """
-    if not np.array_equal(fleet.velocity_map, np.tile(np.eye(2), (fleet.parents.size, 1, 1))):
-        raise ValueError("the ensemble engine integrates the paper's body coordinates only (velocity_map = I)")
-    # The last runs finish in the scalar engine, whose signal evaluator works in fleet.stack: a
-    # workspace of this call's own, since threads call this with one fleet.
-    fleet = fleet._replace(stack=np.empty_like(fleet.stack))
-    y0s = np.ascontiguousarray(y0s, dtype=float)
-    times = np.ascontiguousarray(times, dtype=float)
-    runs, n = y0s.shape
-    robots = fleet.parents.size
-    out_int = np.zeros((runs, INT_RESULTS), dtype=np.int64)
-    out_float = np.zeros((runs, FLOAT_RESULTS))
-    out_robot = np.zeros((runs, robots, OUTCOMES))
-    states = np.full((runs, times.size, n), np.nan) if keep_states else np.zeros((0, 0, 0))
-    integrate_runs(
-        fleet,
-        *workspaces(fleet, n),
-        y0s,
-        times,
-        float(solver.rtol),
-        float(solver.atol),
-        float(solver.divergence_bound),
-        int(solver.max_steps),
-        float(settle_tolerance),
-        out_int,
-        out_float,
-        out_robot,
-        states,
-    )
-    return EnsembleRuns(
-        status=out_int[:, RES_STATUS].copy(),
-        t_stop=out_float[:, RES_T_STOP].copy(),
-        bad_component=out_int[:, RES_BAD].copy(),
-        nfev=out_int[:, RES_NFEV].copy(),
-        accepted=out_int[:, RES_ACCEPTED].copy(),
-        rejected=out_int[:, RES_REJECTED].copy(),
-        samples=out_int[:, RES_SAMPLES].copy(),
-        initial_distance=out_float[:, RES_DISTANCE].copy(),
-        final_e=out_robot[:, :, OUT_FINAL_E].copy(),
-        settle_time=out_robot[:, :, OUT_SETTLE].copy(),
-        peak_tau=out_robot[:, :, OUT_PEAK_TAU].copy(),
-        final_theta_tilde=out_robot[:, :, OUT_THETA_TILDE].copy(),
-        retired_at=out_int[:, RES_RETIRED].copy(),
-        states=states if keep_states else None,
-    )
+    runs, n = np.shape(y0s)
+    queue = RunQueue(fleet, runs, n, times, solver, settle_tolerance, keep_states)
+    queue.y0s[:] = y0s
+    queue.publish(runs)
+    if threads <= 1:
+        queue.work()
+    else:
+        queue.start(threads)
+        queue.wait()
+    return queue.results()

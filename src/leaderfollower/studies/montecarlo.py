@@ -15,7 +15,7 @@ import io
 import math
 import os
 import signal
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
@@ -276,12 +276,24 @@ class _RunContext:
         """The rows of runs ``runs``: with the ensemble engine, integrated side by side."""
         if self.engine != "ensemble":
             return [self.row(run) for run in runs]
-        scenario, layout = self.scenario, self.layout
-        y0s = np.tile(self.nominal, (len(runs), 1))
-        blocks = layout.blocks(y0s)
-        blocks[:, :, [X, Y, THETA]] = initial_poses(scenario, self.spec, runs)
+        y0s = self.initial_states(runs)
+        scenario = self.scenario
         tolerance = scenario.output.settle_tolerance
         done = ensemble.simulate_runs(self.fleet, y0s, scenario.sample_times, scenario.solver, tolerance)
+        return self.ensemble_rows(runs, y0s, done)
+
+    def initial_states(self, runs: Sequence[int]) -> np.ndarray:
+        """The initial states of runs ``runs``, shape (len(runs), n): the nominal state with each
+        run's own poses."""
+        y0s = np.tile(self.nominal, (len(runs), 1))
+        self.layout.blocks(y0s)[:, :, [X, Y, THETA]] = initial_poses(self.scenario, self.spec, runs)
+        return y0s
+
+    def ensemble_rows(self, runs: Sequence[int], y0s: np.ndarray, done: ensemble.EnsembleRuns) -> list[dict[str, Any]]:
+        """The rows of runs ``runs`` from their initial states ``y0s`` and what the ensemble
+        engine gave for them, ``done``."""
+        scenario, layout = self.scenario, self.layout
+        blocks = layout.blocks(y0s)
         # The per-robot cells of the whole batch as one table, converted to Python floats at once
         # (cell by cell, they took 4 ms of a 62 ms kinematic study of 200 runs on one thread; now 1 ms).
         columns = {
@@ -316,18 +328,6 @@ def ensemble_supports(scenario: Scenario) -> bool:
         and getattr(scenario, "robot_loop", None) is None
         and scenario.model.coordinates == "body"
     )
-
-
-def batches(runs: int, workers: int, engine: str) -> Iterator[range]:
-    """Run ids in the batches handed to threads, lazily (a study may ask for 10^9 runs): one run
-    each for the compiled engine; for the ensemble, a few lanes' worth (refills keep its lanes
-    full; the last runs of a batch finish in the scalar engine), about two batches per thread and
-    at most 4 LANES runs: a study stops on Ctrl-C once its batches under way are done."""
-    if engine != "ensemble":
-        size = 1
-    else:
-        size = min(4 * ensemble.LANES, max(ensemble.LANES, math.ceil(runs / (2 * workers))))
-    return (range(start, min(start + size, runs)) for start in range(0, runs, size))
 
 
 def montecarlo(
@@ -390,9 +390,11 @@ def montecarlo(
     with deferred_signals(stop_signals, deliver=False) as received:
         try:
             context = _RunContext(scenario, spec, engine)
-            if workers == 1:
-                for batch in batches(spec.runs, workers, context.engine):
-                    if received or not all([record(row) for row in context.rows(batch)]):
+            if context.engine == "ensemble":
+                stopped = _run_on_queues(context, workers, record, received)
+            elif workers == 1:
+                for run in range(spec.runs):
+                    if received or not _record_all(record, context.rows((run,))):
                         stopped = True
                         break
             else:
@@ -414,6 +416,81 @@ def montecarlo(
 RUNS_PER_WORKER = 4
 """Runs submitted ahead per thread: enough to keep every thread busy, few enough to keep memory flat."""
 
+QUEUE_RUNS = 1 << 14
+"""Runs per run queue of the ensemble engine: its tables bound a study's memory whatever its size
+(the lanes drain once a queue)."""
+AHEAD_LANES = 4
+"""Initial states written ahead of the runs the threads have taken, in lanes' worth per thread."""
+POLL = 0.002
+"""Seconds between two looks at a queue (its ended runs, the states to write ahead)."""
+
+
+def _record_all(record: Callable[[dict[str, Any]], bool], rows: list[dict[str, Any]]) -> bool:
+    """Record every row, even after one returned False or raised KeyboardInterrupt (``on_run``
+    may: that row is kept, the study stops), then raise it again; whether all returned True."""
+    keep_going, interrupted = True, False
+    for row in rows:
+        try:
+            keep_going = record(row) and keep_going
+        except KeyboardInterrupt:
+            interrupted = True
+    if interrupted:
+        raise KeyboardInterrupt
+    return keep_going
+
+
+def _run_on_queues(
+    context: _RunContext, workers: int, record: Callable[[dict[str, Any]], bool], received: list[int]
+) -> bool:
+    """Run the study on the ensemble engine's run queues, ``workers`` threads sharing each
+    (:class:`leaderfollower.engine.ensemble.RunQueue`). This thread writes the runs' initial
+    states a few lanes ahead of the threads and turns the runs that end into rows as they end;
+    returns whether it stopped early (a signal in ``received``, a KeyboardInterrupt, ``record``
+    returning False): then the runs not taken are left, and those under way end and are kept."""
+    scenario, total = context.scenario, context.spec.runs
+    ahead = AHEAD_LANES * ensemble.LANES * workers
+    stopped = False
+    for first in range(0, total, QUEUE_RUNS):
+        count = min(QUEUE_RUNS, total - first)
+        queue = ensemble.RunQueue(
+            context.fleet, count, context.nominal.size, scenario.sample_times, scenario.solver,
+            scenario.output.settle_tolerance,
+        )  # fmt: skip
+
+        def keep_ended(queue: ensemble.RunQueue = queue, first: int = first) -> bool:
+            ended = queue.harvest()
+            if ended.size == 0:
+                return True
+            runs = [first + int(r) for r in ended]
+            return _record_all(record, context.ensemble_rows(runs, queue.y0s[ended], queue.results(ended)))
+
+        queue.start(workers)
+        published = 0
+        try:
+            while True:
+                while not stopped and published < count and published - queue.taken < ahead:
+                    written = min(count, published + ensemble.LANES)
+                    queue.y0s[published:written] = context.initial_states(range(first + published, first + written))
+                    published = written
+                    queue.publish(published)
+                stopped = not keep_ended() or stopped or bool(received)
+                if stopped:
+                    queue.stop()
+                if queue.wait(POLL):
+                    break
+        except KeyboardInterrupt:
+            stopped = True
+        finally:
+            queue.stop()  # no-op once every run is taken
+            queue.wait()
+            try:
+                stopped = not keep_ended() or stopped
+            except KeyboardInterrupt:
+                stopped = True
+        if stopped:
+            break
+    return stopped
+
 
 def _run_in_threads(
     context: _RunContext, workers: int, record: Callable[[dict[str, Any]], bool], received: list[int]
@@ -424,21 +501,19 @@ def _run_in_threads(
     way finish and are kept."""
     total = context.spec.runs
     window = workers * RUNS_PER_WORKER
-    work = batches(total, workers, context.engine)
     pending: set[Future] = set()
     submitted = 0
     stopped = False
 
     def keep(rows: list[dict[str, Any]]) -> bool:
-        return all([record(row) for row in rows])  # every row is kept, even after a False
+        return _record_all(record, rows)
 
     with ThreadPoolExecutor(max_workers=workers) as pool:
         try:
             while (submitted < total or pending) and not stopped:
                 while submitted < total and len(pending) < window:
-                    batch = next(work)
-                    pending.add(pool.submit(context.rows, batch))
-                    submitted += len(batch)
+                    pending.add(pool.submit(context.rows, (submitted,)))
+                    submitted += 1
                 done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
                 for future in done:
                     pending.discard(future)

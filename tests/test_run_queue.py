@@ -1,0 +1,130 @@
+"""The ensemble engine's run queue: threads share one queue of runs, and each run is taken once."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+from numba import njit
+from test_ensemble import CASES, _initial_states
+
+from leaderfollower.engine import ensemble
+from leaderfollower.engine._atomic import compare_exchange, load_acquire
+from leaderfollower.engine.fleet import fleet_arrays
+
+FIELDS = ("status", "t_stop", "nfev", "accepted", "rejected", "samples", "initial_distance", "final_e")
+FIELDS += ("settle_time", "peak_tau", "final_theta_tilde", "bad_component")
+
+
+@njit(nogil=True)
+def _take_all(counter: np.ndarray, last: int, taken: np.ndarray) -> int:
+    """Take numbers from ``counter[0]`` until ``last`` as the run queue does (load, then compare
+    and exchange), marking each one taken in ``taken``; how many this thread took."""
+    count = 0
+    while True:
+        value = load_acquire(counter, 0)
+        if value >= last:
+            return count
+        if compare_exchange(counter, 0, value, value + 1):
+            taken[value] += 1
+            count += 1
+
+
+def test_threads_taking_from_one_counter_take_every_number_once():
+    # With a plain load and store in place of the compare-and-exchange, two threads take some
+    # numbers twice: the counts below then differ from one.
+    last = 400_000
+    counter, taken = np.zeros(1, dtype=np.int64), np.zeros(last, dtype=np.int64)
+    counts = [0, 0]
+
+    def take(i: int) -> None:
+        counts[i] = _take_all(counter, last, taken)
+
+    threads = [threading.Thread(target=take, args=(i,)) for i in range(2)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert counter[0] == last
+    np.testing.assert_array_equal(taken, 1)
+    assert sum(counts) == last and min(counts) > 0  # both threads took some
+
+
+@pytest.mark.parametrize("case", ["kinematic", "adaptive", "random-tree"])
+def test_threads_sharing_a_queue_give_every_run_its_results_alone(case, paper):
+    """Two or three threads take runs from one queue: each run's results are those of one thread
+    taking them all, to the last bit (a run taken twice, or by no thread, would differ)."""
+    scenario = CASES[case](paper)
+    y0s = _initial_states(scenario, 40)
+    fleet, times, solver = fleet_arrays(scenario), scenario.sample_times, scenario.solver
+    alone = ensemble.simulate_runs(fleet, y0s, times, solver)
+    assert np.all(alone.status == ensemble.FINISHED)
+    for threads in (2, 3):
+        shared = ensemble.simulate_runs(fleet, y0s, times, solver, threads=threads)
+        for field in FIELDS:
+            np.testing.assert_array_equal(getattr(shared, field), getattr(alone, field), err_msg=field)
+
+
+def _wait_until(condition, seconds: float = 60.0) -> None:
+    deadline = time.monotonic() + seconds
+    while not condition():
+        assert time.monotonic() < deadline, "the queue's threads did not get there in time"
+        time.sleep(0.001)
+
+
+def test_a_queue_runs_what_is_published_and_stops_before_the_rest(paper):
+    """Threads take only published runs and wait for more; a stop leaves the runs not taken
+    (NOT_STARTED, never harvested), and the runs that ended are each harvested once, with the
+    results they have alone."""
+    scenario = CASES["dynamic"](paper)
+    y0s = _initial_states(scenario, 30)
+    fleet, times, solver = fleet_arrays(scenario), scenario.sample_times, scenario.solver
+    queue = ensemble.RunQueue(fleet, 30, y0s.shape[1], times, solver)
+    queue.start(2)
+    time.sleep(0.05)
+    assert queue.taken == 0 and queue.harvest().size == 0  # nothing published: nothing taken
+    queue.y0s[:12] = y0s[:12]
+    queue.publish(12)
+    _wait_until(lambda: np.all(queue.ended[:12] == ensemble.ENDED))
+    assert queue.taken == 12 and not queue.wait(0.05)  # the threads wait for more runs
+    first = queue.harvest()
+    queue.y0s[12:20] = y0s[12:20]
+    queue.publish(20)
+    _wait_until(lambda: np.all(queue.ended[12:20] == ensemble.ENDED))
+    queue.stop()
+    assert queue.wait(60.0)
+    second = queue.harvest()
+    np.testing.assert_array_equal(np.sort(first), np.arange(12))
+    np.testing.assert_array_equal(np.sort(second), np.arange(12, 20))
+    assert queue.harvest().size == 0  # each run harvested once
+    alone = ensemble.simulate_runs(fleet, y0s[:20], times, solver)
+    done = queue.results()
+    for field in FIELDS:
+        np.testing.assert_array_equal(getattr(done, field)[:20], getattr(alone, field), err_msg=field)
+    np.testing.assert_array_equal(done.status[20:], ensemble.NOT_STARTED)
+
+
+def test_a_stop_lets_the_runs_under_way_end(paper):
+    """Stopped while its lanes are full, a queue ends the runs it took (in its lanes, then the
+    last few alone) and starts no other."""
+    scenario = CASES["adaptive"](paper)
+    y0s = _initial_states(scenario, 60)
+    fleet, times, solver = fleet_arrays(scenario), scenario.sample_times, scenario.solver
+    queue = ensemble.RunQueue(fleet, 60, y0s.shape[1], times, solver)
+    queue.y0s[:] = y0s
+    queue.publish(60)
+    queue.start(1)
+    _wait_until(lambda: queue.taken > 0)
+    queue.stop()
+    assert queue.wait(60.0)
+    taken = queue.taken
+    assert 0 < taken < 60
+    done = queue.results()
+    assert np.all(done.status[:taken] == ensemble.FINISHED)
+    assert np.all(done.status[taken:] == ensemble.NOT_STARTED)
+    np.testing.assert_array_equal(np.sort(queue.harvest()), np.arange(taken))
+    alone = ensemble.simulate_runs(fleet, y0s[:taken], times, solver)
+    np.testing.assert_array_equal(done.accepted[:taken], alone.accepted)
+    np.testing.assert_array_equal(done.final_e[:taken], alone.final_e)
