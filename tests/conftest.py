@@ -105,3 +105,16 @@ def paper():
         return scenario
 
     return load
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _ensemble_kernel_compiled(paper):
+    """Compile the ensemble engine's kernel (or load it from Numba's cache) in this process before
+    any test: the command-line tests that run a study in a subprocess then load it, instead of
+    compiling it within their time limits (a first, uncached compilation takes minutes)."""
+    from leaderfollower.engine import ensemble
+    from leaderfollower.engine.fleet import initial_state
+
+    scenario = dataclasses.replace(paper("paper-pe-dynamic"), duration=0.1)
+    y0s = initial_state(scenario)[None, :]
+    ensemble.simulate_runs(fleet_arrays(scenario), y0s, scenario.sample_times, scenario.solver)

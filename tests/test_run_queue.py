@@ -35,11 +35,14 @@ def _take_all(counter: np.ndarray, last: int, taken: np.ndarray) -> int:
 def test_threads_taking_from_one_counter_take_every_number_once():
     # With a plain load and store in place of the compare-and-exchange, two threads take some
     # numbers twice: the counts below then differ from one.
-    last = 400_000
+    last = 4_000_000
     counter, taken = np.zeros(1, dtype=np.int64), np.zeros(last, dtype=np.int64)
+    _take_all(np.zeros(1, dtype=np.int64), 0, taken)  # compiled before the threads start
     counts = [0, 0]
+    start = threading.Barrier(2)
 
     def take(i: int) -> None:
+        start.wait()
         counts[i] = _take_all(counter, last, taken)
 
     threads = [threading.Thread(target=take, args=(i,)) for i in range(2)]
@@ -128,3 +131,40 @@ def test_a_stop_lets_the_runs_under_way_end(paper):
     alone = ensemble.simulate_runs(fleet, y0s[:taken], times, solver)
     np.testing.assert_array_equal(done.accepted[:taken], alone.accepted)
     np.testing.assert_array_equal(done.final_e[:taken], alone.final_e)
+
+
+def test_the_pool_gives_the_run_with_most_steps_left_first(paper):
+    """A lane handed over keeps its whole state in the pool, and the first thread with empty
+    lanes takes the run with the most steps left (at its step size): the longest goes first."""
+    scenario = CASES["dynamic"](paper)
+    fleet, times, solver = fleet_arrays(scenario), scenario.sample_times, scenario.solver
+    n = _initial_states(scenario, 1).shape[1]
+    queue = ensemble.RunQueue(fleet, 3, n, times, solver)
+    lanes, _ = ensemble.workspaces(fleet, n)
+    rng = np.random.default_rng(0)
+    lanes.y[:], lanes.f[:], lanes.acc[:] = (
+        rng.random(lanes.y.size),
+        rng.random(lanes.f.size),
+        rng.random(lanes.acc.shape),
+    )
+    kept = {}
+    # runs 0, 1, 2 in lanes 3, 7, 9, at the start of a step: 10, 40 and 20 steps left to t = 6
+    for k, (run, t) in zip((3, 7, 9), ((0, 5.0), (1, 2.0), (2, 4.0)), strict=True):
+        lanes.lane_int[ensemble.LI_RUN, k] = run
+        lanes.lane_float[ensemble.LF_T, k], lanes.lane_float[ensemble.LF_H_ABS, k] = t, 0.1
+        kept[run] = (lanes.y[k :: ensemble.LANES].copy(), lanes.f[k :: ensemble.LANES].copy(), lanes.acc[:, k].copy())
+        ensemble._hand_over(lanes, k, queue.queue, queue.pool)
+    assert queue.queue[ensemble.Q_HANDED] == 3
+    order = []
+    for _ in range(3):
+        assert ensemble._take_handed(lanes, 0, queue.queue, queue.pool, 6.0)
+        run = int(lanes.lane_int[ensemble.LI_RUN, 0])
+        order.append(run)
+        y, f, acc = kept[run]
+        np.testing.assert_array_equal(lanes.y[:: ensemble.LANES], y)
+        np.testing.assert_array_equal(lanes.f[:: ensemble.LANES], f)
+        np.testing.assert_array_equal(lanes.acc[:, 0], acc)
+        assert lanes.lane_int[ensemble.LI_FLAGS, 0] & ensemble.FLAG_HANDED
+    assert order == [1, 2, 0]
+    assert not ensemble._take_handed(lanes, 0, queue.queue, queue.pool, 6.0)
+    assert queue.queue[ensemble.Q_LOCK] == 0  # the lock is free

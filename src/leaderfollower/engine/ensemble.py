@@ -13,9 +13,10 @@ vector field computes all lanes at once and LLVM turns the lane loop into vector
   :func:`_ddot_lanes`: their summation order, with fused multiply-adds), and the vector field is
   bit-equal to ``fleet_rhs`` (one ``sincos`` for both, :mod:`leaderfollower.signals.trig`), so
   every run takes exactly the accepted and rejected steps of dop853.integrate.
-- **Refill and compaction.** A finished lane takes the next run of the batch; when none is left,
-  the last active lane moves into the gap, so the active lanes are always ``0 .. active-1`` and
-  no lane computes while masked. The last few runs (``ALONE_BELOW``) finish in the scalar engine.
+- **Refill and compaction.** A finished lane takes the next run from the queue that all threads
+  of a study share (:class:`RunQueue`); when none is left, the last active lane moves into the
+  gap, so the active lanes are always ``0 .. active-1`` and no lane computes while masked. The
+  last few runs (``ALONE_BELOW``) finish in the scalar engine.
 - **Branch-free vector field.** The paper's closed loop (:mod:`leaderfollower.core.closedloop`)
   written per lane: the series of ``sinc`` (10) near 0, the dead zone of ``F`` (12) and
   ``|e| = 0`` in ``d|e|/dt`` are selects between two finite values; ``sincos`` is branch-free
@@ -212,19 +213,24 @@ LANES = 16
 """Runs integrated side by side by one thread (a compile-time constant of the kernels)."""
 
 ALONE_BELOW = 5
-"""When fewer lanes than this are left and no run waits, each finishes alone in the scalar engine
+"""When fewer lanes than this are left and no run waits, each goes to the hand-over pool, where
+the first thread with empty lanes finishes it alone in the scalar engine, longest first
 (:func:`leaderfollower.engine.dop853.advance`, the same steps): an attempt of the lane tables
 costs about as much for a few lanes as for all of them: measured best at 4 or fewer (adaptive
-study, 1.52x integrate against 1.13x at 2 or fewer and 1.52x at 8 or fewer)."""
+study, 1.52x integrate against 1.13x at 2 or fewer and 1.52x at 8 or fewer; with one queue for
+2 threads, 2 and 8 or fewer were within the VM's noise of it)."""
 
 RUNNING = -1  # lane status while its run is under way (the others are dop853's codes)
 NOT_STARTED = -2  # status of a run no lane took: its study stopped first
 
+HANDED_OVER = -3  # lane status of a run put in the hand-over pool: another lane finishes it
+
 # The run queue that the threads of one call share, an int64 array: the next run to take, how many
-# runs' initial states are written (the count published by the thread that writes them), and a
-# stop flag; and each run's mark in ``ended``: 1 once its results are written, 2 once read.
-Q_NEXT, Q_PUBLISHED, Q_STOP = 0, 1, 2
-QUEUE_SIZE = 3
+# runs' initial states are written (the count published by the thread that writes them), a stop
+# flag, the lock of the hand-over pool and the runs in it; and each run's mark in ``ended``: 1 once
+# its results are written, 2 once read.
+Q_NEXT, Q_PUBLISHED, Q_STOP, Q_LOCK, Q_HANDED = 0, 1, 2, 3, 4
+QUEUE_SIZE = 5
 ENDED, HARVESTED = 1, 2
 
 # Every lane array is flat: row r of a (rows, LANES) table holds elements r * LANES ... r * LANES +
@@ -748,7 +754,19 @@ class Workspace(NamedTuple):
 # rows of lane_float and lane_int
 LF_T, LF_H_ABS, LF_T_NEW, LF_MIN_STEP, LF_DISTANCE = range(5)
 LI_RUN, LI_STATUS, LI_BAD, LI_NFEV, LI_ACCEPTED, LI_REJECTED, LI_SAMPLE, LI_FLAGS = range(8)
-FLAG_FRESH, FLAG_REJECTED, FLAG_ACCEPT = 1, 2, 4
+FLAG_FRESH, FLAG_REJECTED, FLAG_ACCEPT, FLAG_HANDED = 1, 2, 4, 8
+
+
+class Handovers(NamedTuple):
+    """The hand-over pool of a queue: the last runs of a thread's lanes, at the start of a step,
+    wait here for any thread to finish them alone (longest first), so that the threads share the
+    scalar tail of a study. Row ``run`` holds that run's lane (see :func:`_hand_over`)."""
+
+    state: np.ndarray  # (R, 2n): y, then f
+    lane_float: np.ndarray  # (R, 5)
+    lane_int: np.ndarray  # (R, 8)
+    acc: np.ndarray  # (R, N * OUTCOMES)
+    runs: np.ndarray  # (R,) the runs in the pool, queue[Q_HANDED] of them
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -832,6 +850,68 @@ def _claim(queue) -> int:
 def _exhausted(queue, runs: int) -> bool:
     """Whether no run is left for any thread to take: all taken, or the call stops."""
     return load_acquire(queue, Q_STOP) != 0 or load_acquire(queue, Q_NEXT) >= runs
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _lock(queue) -> None:
+    """Take the hand-over pool's lock (a spin lock: it is held for a few loads and stores)."""
+    while not compare_exchange(queue, Q_LOCK, 0, 1):
+        pass
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _hand_over(w, k, queue, pool) -> None:
+    """Put lane ``k``'s run, at the start of a step, in the hand-over pool."""
+    run = w.lane_int[LI_RUN, k]
+    n = w.y.size // LANES
+    for j in range(n):
+        pool.state[run, j] = w.y[j * LANES + k]
+        pool.state[run, n + j] = w.f[j * LANES + k]
+    for r in range(w.lane_float.shape[0]):
+        pool.lane_float[run, r] = w.lane_float[r, k]
+    for r in range(w.lane_int.shape[0]):
+        pool.lane_int[run, r] = w.lane_int[r, k]
+    for r in range(w.acc.shape[0]):
+        pool.acc[run, r] = w.acc[r, k]
+    _lock(queue)
+    count = queue[Q_HANDED]
+    pool.runs[count] = run
+    queue[Q_HANDED] = count + 1
+    store_release(queue, Q_LOCK, 0)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _take_handed(w, k, queue, pool, t_end) -> bool:
+    """Load the hand-over pool's longest run (by its steps left at its step size) into lane ``k``;
+    whether there was one."""
+    _lock(queue)
+    count = queue[Q_HANDED]
+    best, longest = -1, -1.0
+    for e in range(count):
+        run = pool.runs[e]
+        left = (t_end - pool.lane_float[run, LF_T]) / pool.lane_float[run, LF_H_ABS]
+        if left > longest:
+            best, longest = e, left
+    run = -1
+    if best >= 0:
+        run = pool.runs[best]
+        pool.runs[best] = pool.runs[count - 1]
+        queue[Q_HANDED] = count - 1
+    store_release(queue, Q_LOCK, 0)
+    if run < 0:
+        return False
+    n = w.y.size // LANES
+    for j in range(n):
+        w.y[j * LANES + k] = pool.state[run, j]
+        w.f[j * LANES + k] = pool.state[run, n + j]
+    for r in range(w.lane_float.shape[0]):
+        w.lane_float[r, k] = pool.lane_float[run, r]
+    for r in range(w.lane_int.shape[0]):
+        w.lane_int[r, k] = pool.lane_int[run, r]
+    for r in range(w.acc.shape[0]):
+        w.acc[r, k] = pool.acc[run, r]
+    w.lane_int[LI_FLAGS, k] = FLAG_FRESH | FLAG_HANDED
+    return True
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -1393,10 +1473,12 @@ def integrate_runs(
     states_out: np.ndarray,
     queue: np.ndarray,
     ended: np.ndarray,
+    pool: Handovers,
 ) -> None:
     """Integrate the runs of ``y0s`` (R, n) that this thread takes from ``queue``, from
     ``t_out[0]`` to ``t_out[-1]``, LANES at a time; return when its lanes are empty and no run
-    is published for it (see :class:`RunQueue`: several threads can share one queue).
+    is published for it and none waits in the hand-over ``pool`` (see :class:`RunQueue`: several
+    threads can share one queue and its pool).
 
     Each run follows dop853.integrate's rules on its own; per run it writes ``out_int`` (R, 7:
     status, bad component, nfev, accepted, rejected, samples, time stamp at its end),
@@ -1415,7 +1497,7 @@ def integrate_runs(
     pw = borrowed(pending_tables)
     fleet = borrowed(fleet)
     y0s, t_out, out_int, out_float, out_robot = borrowed((y0s, t_out, out_int, out_float, out_robot))
-    states_out, queue, ended = borrowed((states_out, queue, ended))
+    states_out, queue, ended, pool = borrowed((states_out, queue, ended, pool))
     lf, li = w.lane_float, w.lane_int
     y, f, y_new, stages = w.y, w.f, w.y_new, w.stages
     active = 0
@@ -1428,11 +1510,13 @@ def integrate_runs(
         while k < active or (active < LANES and takes):
             if k >= active:  # an empty lane: start the next run, if one is published
                 run = _claim(queue)
-                if run < 0:
-                    takes = False
-                else:
+                if run >= 0:
                     _start_lane(fleet, w, active, run, y0s, t0, t_end, rtol, atol)
                     active += 1
+                elif active == 0 and _take_handed(w, 0, queue, pool, t_end):
+                    active = 1  # a run handed over by a thread (this one or another): alone, below
+                else:
+                    takes = False
                 continue
             if li[LI_STATUS, k] == RUNNING:
                 flags = li[LI_FLAGS, k]
@@ -1441,7 +1525,13 @@ def integrate_runs(
                         if pending > 0:  # its deferred samples first: a lane's are in time order
                             _flush_pending(fleet, w, pw, pending, t_out, tolerance, states_out)
                             pending = 0
-                        _finish_alone(fleet, w, k, t_out, t_end, rtol, atol, bound, max_steps, tolerance, states_out)
+                        if flags & FLAG_HANDED:
+                            _finish_alone(
+                                fleet, w, k, t_out, t_end, rtol, atol, bound, max_steps, tolerance, states_out
+                            )
+                        else:  # to the pool, where the first thread with empty lanes takes it
+                            _hand_over(w, k, queue, pool)
+                            li[LI_STATUS, k] = HANDED_OVER
                     elif li[LI_ACCEPTED, k] >= max_steps:
                         li[LI_STATUS, k] = TOO_MANY_STEPS
                     else:
@@ -1466,9 +1556,10 @@ def integrate_runs(
                 if pending > 0:  # deferred samples go to their lanes before a lane is retired or moved
                     _flush_pending(fleet, w, pw, pending, t_out, tolerance, states_out)
                     pending = 0
-                if li[LI_SAMPLE, k] == 0:  # stopped within its first step: y0 is its sample at t_out[0]
-                    _record_initial(fleet, w, k, y0s, t_out, tolerance, states_out)
-                _retire_lane(w, k, out_int, out_float, out_robot, ended)
+                if li[LI_STATUS, k] != HANDED_OVER:
+                    if li[LI_SAMPLE, k] == 0:  # stopped within its first step: y0 is its sample at t_out[0]
+                        _record_initial(fleet, w, k, y0s, t_out, tolerance, states_out)
+                    _retire_lane(w, k, out_int, out_float, out_robot, ended)
                 run = _claim(queue) if takes else -1
                 if run >= 0:
                     _start_lane(fleet, w, k, run, y0s, t0, t_end, rtol, atol)
@@ -1595,7 +1686,7 @@ def integrate_runs(
 class EnsembleRuns:
     """What :func:`simulate_runs` reports of each run (R runs, N robots)."""
 
-    status: np.ndarray  # (R,) dop853's codes: FINISHED, DIVERGED, FAILED, TOO_MANY_STEPS
+    status: np.ndarray  # (R,) dop853's codes: FINISHED, DIVERGED, FAILED, TOO_MANY_STEPS; or NOT_STARTED
     t_stop: np.ndarray  # (R,)
     bad_component: np.ndarray  # (R,) state index that diverged, else -1
     nfev: np.ndarray  # (R,)
@@ -1629,7 +1720,9 @@ class RunQueue:
     """Runs of one fleet integrated by the lanes of one or more threads, which take them in order
     from one queue as their initial states are published. A thread whose lanes free up takes the
     next run, so the threads end together, and the call drains its lanes once, not once a batch
-    (adaptive study of 200 runs on 2 threads: 9.5 s as 2 batches, 12.9 s as 4).
+    (adaptive study of 200 runs on 2 threads: 9.5 s as 2 batches, 12.9 s as 4). Its last runs
+    wait in a hand-over pool (:class:`Handovers`) for any thread to finish them alone, longest
+    first: the threads share the scalar tail too (the same study 8.4-8.6 s against 9.3-10.1 s).
 
     Write initial states into rows of :attr:`y0s` and :meth:`publish` them; :meth:`start`
     threads (or :meth:`work` in the calling one); :meth:`harvest` gives the runs ended since it
@@ -1663,10 +1756,19 @@ class RunQueue:
         self.states = np.full((runs, self.times.size, n), np.nan) if keep_states else np.zeros((0, 0, 0))
         self.queue = np.zeros(QUEUE_SIZE, dtype=np.int64)
         self.ended = np.zeros(runs, dtype=np.int64)
+        # rows for every run: a run is handed over at most once (at most 4 a thread at a time)
+        self.pool = Handovers(
+            state=np.zeros((runs, 2 * n)),
+            lane_float=np.zeros((runs, 5)),
+            lane_int=np.zeros((runs, 8), dtype=np.int64),
+            acc=np.zeros((runs, fleet.parents.size * OUTCOMES)),
+            runs=np.zeros(runs, dtype=np.int64),
+        )
         self._harvested = np.zeros(runs, dtype=np.int64)
         self._changed = threading.Condition()  # a publish, a stop, a thread's end
         self._threads: list[threading.Thread] = []
         self._working = 0
+        self._in_lanes = 0  # threads inside integrate_runs: they may hand runs over
         self._errors: list[BaseException] = []
 
     @property
@@ -1689,8 +1791,21 @@ class RunQueue:
     def _exhausted(self) -> bool:
         return bool(self.queue[Q_STOP]) or self.queue[Q_NEXT] >= self.y0s.shape[0]
 
-    def _more(self) -> bool:
-        return self._exhausted() or self.queue[Q_NEXT] < self.queue[Q_PUBLISHED]
+    def _again(self) -> bool:
+        """Whether a thread whose lanes emptied has more to do (wait for it under ``_changed``):
+        a run handed over, a run published, or, while other threads still have lanes, their
+        hand-overs to come (looked for every millisecond: compiled code cannot notify)."""
+        while True:
+            if self.queue[Q_HANDED] > 0:
+                return True
+            if not self._exhausted():
+                if self.queue[Q_NEXT] < self.queue[Q_PUBLISHED]:
+                    return True
+                self._changed.wait()  # a publish or a stop notifies
+            elif self._in_lanes == 0:
+                return False
+            else:
+                self._changed.wait(0.001)
 
     def work(self) -> None:
         """Integrate runs in this thread, with lanes of its own, until none is left to take."""
@@ -1699,13 +1814,16 @@ class RunQueue:
         solver = self.solver
         arguments = (float(solver.rtol), float(solver.atol), float(solver.divergence_bound), int(solver.max_steps))
         while True:
+            with self._changed:
+                self._in_lanes += 1
             integrate_runs(
                 fleet, *tables, self.y0s, self.times, *arguments, self.settle_tolerance,
-                self.out_int, self.out_float, self.out_robot, self.states, self.queue, self.ended,
+                self.out_int, self.out_float, self.out_robot, self.states, self.queue, self.ended, self.pool,
             )  # fmt: skip
-            with self._changed:  # its lanes are empty: wait for more runs, or end
-                self._changed.wait_for(self._more)
-                if self._exhausted():
+            with self._changed:  # its lanes are empty: wait for more, or end
+                self._in_lanes -= 1
+                self._changed.notify_all()
+                if not self._again():
                     return
 
     def _thread(self) -> None:
@@ -1720,6 +1838,9 @@ class RunQueue:
 
     def start(self, threads: int) -> None:
         """Start ``threads`` threads (daemons) working on the queue."""
+        # Compile (or load) the kernel here first, before any other thread runs: compiled by the
+        # first of two new threads, its first use took 320 s instead of 223 s (cold cache).
+        RunQueue(self.fleet, 0, self.y0s.shape[1], self.times, self.solver, self.settle_tolerance).work()
         for _ in range(threads):
             thread = threading.Thread(target=self._thread, name="leaderfollower-lanes", daemon=True)
             with self._changed:

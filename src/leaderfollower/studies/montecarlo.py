@@ -345,9 +345,12 @@ def montecarlo(
     """Simulate ``runs`` runs of ``scenario`` from random initial poses and tabulate their outcome.
 
     ``runs``/``seed`` override the scenario's ``[montecarlo]`` table (or its defaults). Runs are
-    spread over ``workers`` threads (default: all cores; 1 runs them in the calling thread), each
-    run with its own adaptive steps, submitted a few per thread at a time so that memory does not
-    grow with ``runs``. ``settle_tolerance`` overrides ``[output] settle_tolerance``.
+    spread over ``workers`` threads (default: all cores), each run with its own adaptive steps,
+    and memory does not grow with ``runs``: the ensemble engine's threads take runs from queues
+    of at most QUEUE_RUNS, whose initial states the calling thread writes a few lanes ahead of
+    them (and it turns the runs that end into rows); the compiled engine's runs are submitted a
+    few per thread at a time (with 1 worker, in the calling thread). ``settle_tolerance``
+    overrides ``[output] settle_tolerance``.
     ``progress=True`` shows a progress bar on stderr; ``on_run(done, total)`` is called after each
     run, ``on_row(row)`` with each finished row (in the calling thread; returning False stops the
     study, e.g. a full disk). Ctrl-C (and any of ``stop_signals``, pressed any number of times)
