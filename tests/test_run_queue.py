@@ -168,3 +168,30 @@ def test_the_pool_gives_the_run_with_most_steps_left_first(paper):
     assert order == [1, 2, 0]
     assert not ensemble._take_handed(lanes, 0, queue.queue, queue.pool, 6.0)
     assert queue.queue[ensemble.Q_LOCK] == 0  # the lock is free
+
+
+def test_a_thread_that_fails_stops_the_queue_and_its_error_is_raised(paper, monkeypatch):
+    """A thread whose kernel raises stops the queue; the other threads end the runs under way
+    and stop waiting for its hand-overs, and ``wait`` raises the error (instead of waiting for
+    ever)."""
+    scenario = CASES["dynamic"](paper)
+    y0s = _initial_states(scenario, 40)
+    fleet, times, solver = fleet_arrays(scenario), scenario.sample_times, scenario.solver
+    real, lock, failed = ensemble.integrate_runs, threading.Lock(), []
+
+    def fails_once(*args):
+        with lock:  # the first call with runs to take (not the compile-ahead call of start)
+            fail = args[3].shape[0] > 0 and not any(failed)
+            failed.append(fail)
+        if fail:
+            raise RuntimeError("a lane thread failed")
+        return real(*args)
+
+    monkeypatch.setattr(ensemble, "integrate_runs", fails_once)
+    queue = ensemble.RunQueue(fleet, 40, y0s.shape[1], times, solver)
+    queue.y0s[:] = y0s
+    queue.publish(40)
+    queue.start(2)
+    with pytest.raises(RuntimeError, match="a lane thread failed"):
+        queue.wait(60.0)
+    assert queue.queue[ensemble.Q_STOP] == 1

@@ -1816,13 +1816,19 @@ class RunQueue:
         while True:
             with self._changed:
                 self._in_lanes += 1
-            integrate_runs(
-                fleet, *tables, self.y0s, self.times, *arguments, self.settle_tolerance,
-                self.out_int, self.out_float, self.out_robot, self.states, self.queue, self.ended, self.pool,
-            )  # fmt: skip
-            with self._changed:  # its lanes are empty: wait for more, or end
-                self._in_lanes -= 1
-                self._changed.notify_all()
+            try:
+                integrate_runs(
+                    fleet, *tables, self.y0s, self.times, *arguments, self.settle_tolerance,
+                    self.out_int, self.out_float, self.out_robot, self.states, self.queue, self.ended, self.pool,
+                )  # fmt: skip
+            except BaseException:
+                self.stop()  # the others end their runs under way, and wait raises this
+                raise
+            finally:
+                with self._changed:  # its lanes are empty (or it failed): the others need not wait
+                    self._in_lanes -= 1
+                    self._changed.notify_all()
+            with self._changed:  # wait for more, or end
                 if not self._again():
                     return
 
