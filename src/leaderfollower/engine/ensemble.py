@@ -1789,7 +1789,7 @@ class RunQueue:
             self._changed.notify_all()
 
     def _exhausted(self) -> bool:
-        return bool(self.queue[Q_STOP]) or self.queue[Q_NEXT] >= self.y0s.shape[0]
+        return _exhausted(self.queue, self.y0s.shape[0])
 
     def _again(self) -> bool:
         """Whether a thread whose lanes emptied has more to do (wait for it under ``_changed``):
