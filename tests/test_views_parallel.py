@@ -6,6 +6,7 @@ and its stderr (where multiprocessing prints a child's traceback) is the subproc
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -79,19 +80,55 @@ def test_a_failed_command_removes_what_its_child_drew_and_prints_no_traceback(tm
         assert proc.stdout.split()[-1] == "1"  # stopped mid-send, it removed its file and left
 
 
-def test_an_interrupted_command_lists_its_childs_file_in_the_manifest(tmp_path):
-    """Ctrl-C keeps what was written and lists it: the child's file as well as the parent's."""
-    driver = DRIVER.replace('raise OSError("the disk is full")', "raise KeyboardInterrupt")
-    driver = driver.replace("except OSError as error:", "except KeyboardInterrupt as error:")
-    out = tmp_path / "out"
+WAITING = textwrap.dedent(
+    """
+    import signal, sys, time
+    from pathlib import Path
+    from leaderfollower.engine.outputs import OutputFolder, atomic_write
+    from leaderfollower.views.parallel import Background
+
+    def write(path):
+        atomic_write(path, b"drawn by the child")
+        time.sleep(60)
+
+    def interrupt(number, frame):
+        raise KeyboardInterrupt
+
+    out = Path(sys.argv[1])
+    started = time.monotonic()
+    try:
+        with OutputFolder(out, "run"):
+            atomic_write(out / "parent.txt", b"drawn here")
+            child = Background(write, out / "child.txt")
+            assert child.process is not None, "no child process"
+            while not (out / "child.txt").exists():
+                time.sleep(0.01)
+            signal.signal(signal.SIGALRM, interrupt)
+            signal.setitimer(signal.ITIMER_REAL, 0.3)  # Ctrl-C while the command waits for the child
+            child.result()
+    except KeyboardInterrupt:
+        print("interrupted after", round(time.monotonic() - started), "s")
+    """
+)
+
+
+@pytest.mark.parametrize("when", ["after the child ended", "while waiting for it"])
+def test_an_interrupted_command_lists_its_childs_file_in_the_manifest(tmp_path, when):
+    """Ctrl-C keeps what was written and lists it: the child's file as well as the parent's; and
+    a command interrupted while it waits for its child stops the child instead of waiting."""
     if (os.cpu_count() or 1) < 2:
         pytest.skip("the second drawing process needs two cores")
-    proc = subprocess.run(
-        [sys.executable, "-c", driver, "finished", str(out)], capture_output=True, text=True, timeout=TIMEOUT
-    )
+    out = tmp_path / "out"
+    if when == "after the child ended":
+        driver = DRIVER.replace('raise OSError("the disk is full")', "raise KeyboardInterrupt")
+        driver = driver.replace("except OSError as error:", "except KeyboardInterrupt as error:")
+        command = [sys.executable, "-c", driver, "finished", str(out)]
+    else:
+        command = [sys.executable, "-c", WAITING, str(out)]
+    proc = subprocess.run(command, capture_output=True, text=True, timeout=TIMEOUT)
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr
-    import json  # noqa: PLC0415
-
+    if when == "while waiting for it":
+        assert proc.stdout.split()[-2] in ("0", "1", "2", "3"), proc.stdout  # not the child's 60 s
     manifest = json.loads((out / MANIFEST).read_text())
     assert manifest["complete"] is False
     assert sorted(entry["path"] for entry in manifest["files"]) == ["child.txt", "parent.txt"]

@@ -84,9 +84,11 @@ class Background:
             return self.function(*self.args)
         try:
             ok, value = self._receive()
-        finally:
-            self.process.join()
-            self.receive.close()
+        except BaseException:  # Ctrl-C or SIGTERM while waiting: the child is stopped as after an error
+            self.cancel()
+            raise
+        self.process.join()
+        self.receive.close()
         if not ok:
             raise value
         return value
@@ -100,7 +102,7 @@ class Background:
             self.process.terminate()
         try:
             if self.receive.poll(CANCEL_WAIT):
-                with contextlib.suppress(OSError):  # a file gone since: nothing left to record
+                with contextlib.suppress(Exception):  # a report cut short, a file gone: nothing to record
                     self._receive()
         finally:
             if self.process.is_alive():
