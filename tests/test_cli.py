@@ -545,7 +545,8 @@ def test_divergence_exits_3_and_keeps_what_was_computed(case, tmp_path):
 
 def test_reproduce_writes_the_paper_figures_and_one_folder_per_scenario(tmp_path):
     out = tmp_path / "paper"
-    proc = run_cli("reproduce", "--out", out, cwd=tmp_path)
+    # every bundled scenario, the sampled-data and MuJoCo ones first compiled here on a fresh clone
+    proc = run_cli("reproduce", "--out", out, cwd=tmp_path, timeout=900)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "Traceback" not in proc.stderr + proc.stdout
     index = out / "index.html"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import re
 
 import numpy as np
@@ -295,9 +296,14 @@ def test_every_run_is_time_stamped_when_it_ends(paper):
     end in the scalar engine after them."""
     scenario = _short(paper("paper-pe-dynamic"), "kinematic", duration=3.0)
     fleet, y0s = fleet_arrays(scenario), _initial_states(scenario, 20)
-    before = ensemble.time_stamp()
-    done = ensemble.simulate_runs(fleet, y0s, scenario.sample_times, scenario.solver)
-    after = ensemble.time_stamp()
+    cpus = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(cpus)})  # one CPU's time-stamp counter (its thread inherits it)
+    try:
+        before = ensemble.time_stamp()
+        done = ensemble.simulate_runs(fleet, y0s, scenario.sample_times, scenario.solver)
+        after = ensemble.time_stamp()
+    finally:
+        os.sched_setaffinity(0, cpus)
     assert np.all((before < done.retired_at) & (done.retired_at < after))
     assert np.unique(done.retired_at).size == done.retired_at.size
     # runs 16..19 start in lanes freed by the first 16, so each ends after some run of those

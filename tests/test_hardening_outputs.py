@@ -8,6 +8,7 @@ import errno
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import uuid
@@ -286,3 +287,29 @@ def test_montecarlo_on_a_full_disk_keeps_the_rows_written_before(small_disk, tmp
     assert [int(row["run"]) for row in rows] == list(range(len(rows)))
     assert all(row["status"] == "ok" and float(row["R1_final_e"]) >= 0 for row in rows)
     assert not [p for p in out.iterdir() if p.name.endswith(".partial")]
+
+
+def _write_then_press_ctrl_c(stream) -> None:
+    stream.write(b"whole")
+    os.kill(os.getpid(), signal.SIGINT)  # held by the write, delivered after it
+
+
+def test_ctrl_c_during_a_write_lands_after_the_file_is_in_the_manifest(tmp_path):
+    out = tmp_path / "out"
+    with pytest.raises(KeyboardInterrupt), OutputFolder(out, "run"):
+        atomic_write(out / "a.txt", b"first")
+        atomic_write(out / "b.txt", _write_then_press_ctrl_c)
+    manifest = json.loads((out / MANIFEST).read_text())
+    assert manifest["complete"] is False
+    assert sorted(entry["path"] for entry in manifest["files"]) == ["a.txt", "b.txt"]
+    assert (out / "b.txt").read_bytes() == b"whole"
+
+
+def test_a_signal_during_a_childs_write_lands_after_the_file_is_listed(tmp_path, monkeypatch):
+    """A drawing child reports the files it wrote: one whose write was cut by Ctrl-C is listed."""
+    monkeypatch.setattr(outputs, "_active", None)
+    monkeypatch.setattr(outputs, "_written_in_child", [])  # as detach_for_child, undone after the test
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write(tmp_path / "drawn.png", _write_then_press_ctrl_c)
+    assert outputs.written_in_child() == [tmp_path / "drawn.png"]
+    assert (tmp_path / "drawn.png").read_bytes() == b"whole"

@@ -167,7 +167,8 @@ def test_interrupting_a_study_keeps_the_runs_finished_so_far(short):
 
 def test_ctrl_c_on_the_command_line_writes_the_rows_finished_so_far(tmp_path):
     scenario = tmp_path / "study.toml"
-    text = bundled_scenario("paper-pe-adaptive").read_text()
+    text = bundled_scenario("paper-pe-adaptive").read_text().replace("duration = 100.0", "duration = 20.0")
+    assert "duration = 20.0" in text  # the runs under way end soon after the Ctrl-C
     scenario.write_text(text + "\n[montecarlo]\nruns = 100000\nseed = 1\n")
     out = tmp_path / "out"
     env = dict(os.environ, PYTHONUNBUFFERED="1")

@@ -19,9 +19,16 @@ FIELDS += ("settle_time", "peak_tau", "final_theta_tilde", "bad_component")
 
 
 @njit(nogil=True)
-def _take_all(counter: np.ndarray, last: int, taken: np.ndarray) -> int:
+def _take_all(counter: np.ndarray, last: int, taken: np.ndarray, arrived: np.ndarray, threads: int) -> int:
     """Take numbers from ``counter[0]`` until ``last`` as the run queue does (load, then compare
-    and exchange), marking each one taken in ``taken``; how many this thread took."""
+    and exchange), marking each one taken in ``taken``; how many this thread took. It starts once
+    ``threads`` threads have counted themselves in ``arrived[0]`` (so none takes them all first)."""
+    while True:
+        seen = load_acquire(arrived, 0)
+        if compare_exchange(arrived, 0, seen, seen + 1):
+            break
+    while load_acquire(arrived, 0) < threads:
+        pass
     count = 0
     while True:
         value = load_acquire(counter, 0)
@@ -37,13 +44,12 @@ def test_threads_taking_from_one_counter_take_every_number_once():
     # numbers twice: the counts below then differ from one.
     last = 4_000_000
     counter, taken = np.zeros(1, dtype=np.int64), np.zeros(last, dtype=np.int64)
-    _take_all(np.zeros(1, dtype=np.int64), 0, taken)  # compiled before the threads start
+    _take_all(np.zeros(1, dtype=np.int64), 0, taken, np.zeros(1, dtype=np.int64), 1)  # compiled first
     counts = [0, 0]
-    start = threading.Barrier(2)
+    arrived = np.zeros(1, dtype=np.int64)
 
     def take(i: int) -> None:
-        start.wait()
-        counts[i] = _take_all(counter, last, taken)
+        counts[i] = _take_all(counter, last, taken, arrived, 2)
 
     threads = [threading.Thread(target=take, args=(i,)) for i in range(2)]
     for thread in threads:
@@ -113,17 +119,17 @@ def test_a_stop_lets_the_runs_under_way_end(paper):
     """Stopped while its lanes are full, a queue ends the runs it took (in its lanes, then the
     last few alone) and starts no other."""
     scenario = CASES["adaptive"](paper)
-    y0s = _initial_states(scenario, 60)
+    y0s = _initial_states(scenario, 200)
     fleet, times, solver = fleet_arrays(scenario), scenario.sample_times, scenario.solver
-    queue = ensemble.RunQueue(fleet, 60, y0s.shape[1], times, solver)
+    queue = ensemble.RunQueue(fleet, 200, y0s.shape[1], times, solver)
     queue.y0s[:] = y0s
-    queue.publish(60)
+    queue.publish(200)
     queue.start(1)
     _wait_until(lambda: queue.taken > 0)
     queue.stop()
     assert queue.wait(60.0)
     taken = queue.taken
-    assert 0 < taken < 60
+    assert 0 < taken < 200
     done = queue.results()
     assert np.all(done.status[:taken] == ensemble.FINISHED)
     assert np.all(done.status[taken:] == ensemble.NOT_STARTED)

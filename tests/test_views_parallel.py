@@ -40,12 +40,11 @@ DRIVER = textwrap.dedent(
             assert child.process is not None, "no child process"
             if mode == "finished":
                 child.process.join(30)
-            else:
-                for _ in range(3000):
-                    if (out / "child.txt").exists():
-                        break
+            elif mode == "drawing":
+                while not (out / "child.txt").exists():
                     time.sleep(0.01)
-                time.sleep(0.5)  # "sending": the 64 MB outcome is blocked on the full pipe
+            else:  # data in the pipe: the child is inside send, its 64 MB blocked on the full pipe
+                assert child.receive.poll(60), "the child sent nothing"
             try:
                 raise OSError("the disk is full")
             except BaseException:

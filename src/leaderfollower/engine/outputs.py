@@ -235,11 +235,12 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[BinaryIO], None]
             return path
     fd = os.open(path.parent, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
     try:
-        _write_at(fd, path.name, writer)
+        with deferred_signals():  # a signal held by the write is delivered once the file is recorded
+            _write_at(fd, path.name, writer)
+            if _written_in_child is not None:
+                _written_in_child.append(Path(os.path.abspath(path)))
     finally:
         os.close(fd)
-    if _written_in_child is not None:
-        _written_in_child.append(Path(os.path.abspath(path)))
     return path
 
 
@@ -500,8 +501,9 @@ class OutputFolder:
     def write(self, relative: tuple[str, ...], writer: Callable[[BinaryIO], None]) -> None:
         """Write one file below the root and record it in the manifest."""
         folder = self.folder_fd(relative[:-1])
-        digest, size = _write_at(folder, relative[-1], writer)
-        self._note(relative, digest, size)
+        with deferred_signals():  # a Ctrl-C held by the write is delivered once the file is recorded
+            digest, size = _write_at(folder, relative[-1], writer)
+            self._note(relative, digest, size)
 
     def record(self, relative: tuple[str, ...], folder: int) -> None:
         """Record a file that was renamed into place by another route (a :class:`StreamedFile`)."""
