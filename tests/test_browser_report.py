@@ -85,15 +85,24 @@ def report(tmp_path_factory) -> Path:
     return out
 
 
+def wait_until(condition, what: str, timeout: float = 30.0) -> None:
+    """Poll ``condition()`` until it is true; fail naming ``what`` after ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            pytest.fail(f"after {timeout:.0f} s: {what}")
+        time.sleep(0.05)
+
+
 def load(driver, path: Path) -> None:
     driver.get(path.resolve().as_uri())
-    deadline = time.monotonic() + 30
-    while driver.execute_script("return document.readyState") != "complete" or not driver.execute_script(
-        "return document.body && document.body.getAttribute('data-ready') === 'true'"
-    ):
-        if time.monotonic() > deadline:
-            break
-        time.sleep(0.1)
+    wait_until(
+        lambda: driver.execute_script(
+            "return document.readyState === 'complete' && (!document.getElementById('lf-data')"
+            "  || document.body.getAttribute('data-ready') === 'true')"  # a player page: drawn
+        ),
+        f"{path.name} is not ready",
+    )
 
 
 def severe(driver) -> list:
@@ -119,7 +128,17 @@ def move_slider(driver, index: int) -> None:
         "s.dispatchEvent(new Event('input', {bubbles: true}));",
         index,
     )
-    time.sleep(0.3)
+    # the page redraws on the input event; wait for its cursors to reach the slider's time
+    wait_until(
+        lambda: driver.execute_script(
+            "var t = JSON.parse(document.getElementById('lf-data').textContent).t[arguments[0]];"
+            "return Array.from(document.querySelectorAll('.lf-plot')).every(function (div) {"
+            "  return Math.abs(div.layout.shapes[0].x0 - t) <= 1e-9 * (1 + t); });",
+            index,
+        ),
+        "the cursors did not move to the slider's time",
+        timeout=10.0,
+    )
 
 
 @pytest.mark.parametrize("key", ["kinematic-run", "many robots", "adaptive-run", "simulated"])
@@ -166,10 +185,9 @@ def test_play_advances_the_player(browser, report):
     load(browser, report / "adaptive-run" / "report.html")
     browser.execute_script("document.getElementById('lf-speed').value = '20';")
     browser.find_element("id", "lf-play").click()
-    time.sleep(1.0)
-    index = int(browser.execute_script("return document.getElementById('lf-slider').value"))
+    slider = "return Number(document.getElementById('lf-slider').value)"
+    wait_until(lambda: browser.execute_script(slider) > 0, "the player did not advance", timeout=10.0)
     browser.find_element("id", "lf-play").click()
-    assert index > 0
     assert severe(browser) == []
 
 

@@ -38,7 +38,7 @@ PE_OMEGA = 'omega = "0.5*sin(0.3*t)"'
 # --- helpers -------------------------------------------------------------------------------------
 
 
-def run_cli(*args: object, cwd: Path) -> subprocess.CompletedProcess:
+def run_cli(*args: object, cwd: Path, timeout: float = TIMEOUT) -> subprocess.CompletedProcess:
     """Run ``python -m leaderfollower.cli ARGS`` in ``cwd`` and capture its output."""
     return subprocess.run(
         [sys.executable, "-m", "leaderfollower.cli", *map(str, args)],
@@ -47,7 +47,7 @@ def run_cli(*args: object, cwd: Path) -> subprocess.CompletedProcess:
         text=True,
         encoding="utf-8",
         errors="replace",
-        timeout=TIMEOUT,
+        timeout=timeout,
         check=False,
     )
 

@@ -260,3 +260,25 @@ def test_summary_agrees_with_a_plain_recomputation():
             None if outside.size and outside[-1] == e.size - 1 else result.t[outside[-1] + 1 if outside.size else 0]
         )
         assert robot["settle_time"] == settle
+
+
+def test_ctrl_c_just_after_the_study_ends_still_writes_its_rows(tmp_path, monkeypatch, capsys):
+    """A press that lands after the study has returned (its own hold of Ctrl-C over) and before
+    runs.csv is written waits for the rows and the summary: exit 130 with every row kept."""
+    from leaderfollower.studies import montecarlo as studies  # noqa: PLC0415
+
+    real = studies.montecarlo
+
+    def pressed_on_return(*args, **kwargs):
+        study = real(*args, **kwargs)
+        os.kill(os.getpid(), signal.SIGINT)
+        return study
+
+    monkeypatch.setattr(studies, "montecarlo", pressed_on_return)
+    out = tmp_path / "mc"
+    path = scenario_file(tmp_path, duration=0.5)
+    code = cli.main(["montecarlo", str(path), "--runs", "6", "--workers", "1", "--no-progress", "--out", str(out)])
+    assert code == cli.EXIT_INTERRUPTED
+    assert [int(row["run"]) for row in read_rows(out / "runs.csv")] == list(range(6))
+    assert json.loads((out / "summary.json").read_text())["runs"] == 6
+    assert capsys.readouterr().err.strip().splitlines() == ["leaderfollower: interrupted"]

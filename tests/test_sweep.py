@@ -215,18 +215,37 @@ class Cluster:
     """``dask scheduler`` and ``dask worker`` processes on loopback, stopped at the end."""
 
     def __init__(self, folder: Path, workers: int = 2) -> None:
-        self.address = f"tcp://127.0.0.1:{free_port()}"
         self.logs = folder
-        self.scheduler = self._start(
-            "scheduler",
-            ["scheduler", "--host", "127.0.0.1", "--port", self.address.rsplit(":", 1)[1], "--no-dashboard"],
-        )
-        self.workers = [
-            self._start(f"worker{k}", ["worker", self.address, "--nthreads", "1", "--no-nanny", "--host", "127.0.0.1",
-                                       "--no-dashboard", "--name", f"w{k}"])
-            for k in range(workers)
-        ]  # fmt: skip
-        self.wait_for(workers)
+        self.workers: list[subprocess.Popen] = []
+        scheduler_file = folder / "scheduler.json"  # port 0: the scheduler binds a free port itself
+        options = ["--host", "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file", str(scheduler_file)]
+        self.scheduler = self._start("scheduler", ["scheduler", *options])
+        try:
+            self.address = self._address(scheduler_file)
+            self.workers = [
+                self._start(f"worker{k}", ["worker", self.address, "--nthreads", "1", "--no-nanny", "--host",
+                                           "127.0.0.1", "--no-dashboard", "--name", f"w{k}"])
+                for k in range(workers)
+            ]  # fmt: skip
+            self.wait_for(workers)
+        except BaseException:
+            self.stop()  # no process outlives a cluster that failed to start
+            raise
+
+    def _address(self, scheduler_file: Path, timeout: float = 60.0) -> str:
+        """The address the scheduler wrote into its file (a loopback address)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.scheduler.poll() is not None:
+                raise RuntimeError(f"the scheduler exited; see {self.logs / 'scheduler.log'}")
+            try:
+                address = json.loads(scheduler_file.read_text())["address"]
+            except (OSError, ValueError, KeyError):  # not written yet, or written half
+                time.sleep(0.1)
+                continue
+            assert address.startswith("tcp://127.0.0.1:"), address
+            return address
+        raise TimeoutError(f"the scheduler wrote no address in {timeout:.0f} s")
 
     def _start(self, name: str, args: list[str]) -> subprocess.Popen:
         log = open(self.logs / f"{name}.log", "w")  # noqa: SIM115 (closed with the process)

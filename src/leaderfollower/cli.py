@@ -234,18 +234,20 @@ def command_montecarlo(args: argparse.Namespace) -> int:
     with OutputFolder(out, "montecarlo", args.force) as folder:
         table = RowStream(out / "runs.csv", study_columns(scenario))
         try:
-            study = montecarlo(
-                scenario,
-                spec.runs,
-                spec.seed,
-                args.workers,
-                progress=not args.no_progress,
-                on_row=table.add,
-                stop_signals=(signal.SIGINT, signal.SIGTERM),
-                settle_tolerance=_settle_tolerance(args.settle_tolerance),
-                engine=args.study_engine,
-            )
-            with deferred_signals():  # the rows and their summary are written whatever is pressed
+            # The study acts on Ctrl-C itself (it stops and keeps its rows); a press after it
+            # returns is held until its rows and summary are written.
+            with deferred_signals():
+                study = montecarlo(
+                    scenario,
+                    spec.runs,
+                    spec.seed,
+                    args.workers,
+                    progress=not args.no_progress,
+                    on_row=table.add,
+                    stop_signals=(signal.SIGINT, signal.SIGTERM),
+                    settle_tolerance=_settle_tolerance(args.settle_tolerance),
+                    engine=args.study_engine,
+                )
                 folder.keep_on_error = True  # from here on, the rows written stay
                 table.commit()
                 if table.full:
