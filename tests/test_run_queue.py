@@ -27,8 +27,9 @@ def _take_all(counter: np.ndarray, last: int, taken: np.ndarray, arrived: np.nda
         seen = load_acquire(arrived, 0)
         if compare_exchange(arrived, 0, seen, seen + 1):
             break
-    while load_acquire(arrived, 0) < threads:
-        pass
+    spins = 0
+    while load_acquire(arrived, 0) < threads and spins < 2_000_000_000:  # a few seconds at most
+        spins += 1
     count = 0
     while True:
         value = load_acquire(counter, 0)
