@@ -760,13 +760,48 @@ FLAG_FRESH, FLAG_REJECTED, FLAG_ACCEPT, FLAG_HANDED = 1, 2, 4, 8
 class Handovers(NamedTuple):
     """The hand-over pool of a queue: the last runs of a thread's lanes, at the start of a step,
     wait here for any thread to finish them alone (longest first), so that the threads share the
-    scalar tail of a study. Row ``run`` holds that run's lane (see :func:`_hand_over`)."""
+    scalar tail of a study. Column ``run`` of each table holds that run's lane (the tables of
+    :class:`LaneState`, one column per run instead of one per lane)."""
 
-    state: np.ndarray  # (R, 2n): y, then f
-    lane_float: np.ndarray  # (R, 5)
-    lane_int: np.ndarray  # (R, 8)
-    acc: np.ndarray  # (R, N * OUTCOMES)
+    y: np.ndarray  # (n, R)
+    f: np.ndarray  # (n, R)
+    lane_float: np.ndarray  # (5, R)
+    lane_int: np.ndarray  # (8, R)
+    acc: np.ndarray  # (N * OUTCOMES, R)
     runs: np.ndarray  # (R,) the runs in the pool, queue[Q_HANDED] of them
+
+
+class LaneState(NamedTuple):
+    """What persists of the lanes' runs between attempts, as (rows, LANES) tables: views of a
+    :class:`Workspace` (see :func:`lane_state`)."""
+
+    y: np.ndarray
+    f: np.ndarray
+    lane_float: np.ndarray
+    lane_int: np.ndarray
+    acc: np.ndarray
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def lane_state(w) -> LaneState:
+    """The :class:`LaneState` of workspace ``w`` (its flat y and f as (n, LANES) views)."""
+    n = w.y.size // LANES
+    return LaneState(w.y.reshape((n, LANES)), w.f.reshape((n, LANES)), w.lane_float, w.lane_int, w.acc)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _copy_run(dst, d: int, src, s: int) -> None:
+    """Copy column ``s`` of ``src`` to column ``d`` of ``dst``: a run's state, counters and
+    outcome accumulators (each a :class:`LaneState` or a :class:`Handovers`)."""
+    for j in range(src.y.shape[0]):
+        dst.y[j, d] = src.y[j, s]
+        dst.f[j, d] = src.f[j, s]
+    for r in range(src.lane_float.shape[0]):
+        dst.lane_float[r, d] = src.lane_float[r, s]
+    for r in range(src.lane_int.shape[0]):
+        dst.lane_int[r, d] = src.lane_int[r, s]
+    for r in range(src.acc.shape[0]):
+        dst.acc[r, d] = src.acc[r, s]
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -863,16 +898,7 @@ def _lock(queue) -> None:
 def _hand_over(w, k, queue, pool) -> None:
     """Put lane ``k``'s run, at the start of a step, in the hand-over pool."""
     run = w.lane_int[LI_RUN, k]
-    n = w.y.size // LANES
-    for j in range(n):
-        pool.state[run, j] = w.y[j * LANES + k]
-        pool.state[run, n + j] = w.f[j * LANES + k]
-    for r in range(w.lane_float.shape[0]):
-        pool.lane_float[run, r] = w.lane_float[r, k]
-    for r in range(w.lane_int.shape[0]):
-        pool.lane_int[run, r] = w.lane_int[r, k]
-    for r in range(w.acc.shape[0]):
-        pool.acc[run, r] = w.acc[r, k]
+    _copy_run(pool, run, lane_state(w), k)
     _lock(queue)
     count = queue[Q_HANDED]
     pool.runs[count] = run
@@ -889,7 +915,7 @@ def _take_handed(w, k, queue, pool, t_end) -> bool:
     best, longest = -1, -1.0
     for e in range(count):
         run = pool.runs[e]
-        left = (t_end - pool.lane_float[run, LF_T]) / pool.lane_float[run, LF_H_ABS]
+        left = (t_end - pool.lane_float[LF_T, run]) / pool.lane_float[LF_H_ABS, run]
         if left > longest:
             best, longest = e, left
     run = -1
@@ -900,16 +926,7 @@ def _take_handed(w, k, queue, pool, t_end) -> bool:
     store_release(queue, Q_LOCK, 0)
     if run < 0:
         return False
-    n = w.y.size // LANES
-    for j in range(n):
-        w.y[j * LANES + k] = pool.state[run, j]
-        w.f[j * LANES + k] = pool.state[run, n + j]
-    for r in range(w.lane_float.shape[0]):
-        w.lane_float[r, k] = pool.lane_float[run, r]
-    for r in range(w.lane_int.shape[0]):
-        w.lane_int[r, k] = pool.lane_int[run, r]
-    for r in range(w.acc.shape[0]):
-        w.acc[r, k] = pool.acc[run, r]
+    _copy_run(lane_state(w), k, pool, run)
     w.lane_int[LI_FLAGS, k] = FLAG_FRESH | FLAG_HANDED
     return True
 
@@ -917,15 +934,8 @@ def _take_handed(w, k, queue, pool, t_end) -> bool:
 @njit(cache=True, nogil=True, error_model="numpy")
 def _move_lane(w, src: int, dst: int) -> None:
     """Copy everything that persists between attempts from lane ``src`` to lane ``dst``."""
-    for j in range(w.y.size // LANES):
-        w.y[j * LANES + dst] = w.y[j * LANES + src]
-        w.f[j * LANES + dst] = w.f[j * LANES + src]
-    for r in range(w.acc.shape[0]):
-        w.acc[r, dst] = w.acc[r, src]
-    for r in range(w.lane_float.shape[0]):
-        w.lane_float[r, dst] = w.lane_float[r, src]
-    for r in range(w.lane_int.shape[0]):
-        w.lane_int[r, dst] = w.lane_int[r, src]
+    lanes = lane_state(w)
+    _copy_run(lanes, dst, lanes, src)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -1758,10 +1768,11 @@ class RunQueue:
         self.ended = np.zeros(runs, dtype=np.int64)
         # rows for every run: a run is handed over at most once (at most 4 a thread at a time)
         self.pool = Handovers(
-            state=np.zeros((runs, 2 * n)),
-            lane_float=np.zeros((runs, 5)),
-            lane_int=np.zeros((runs, 8), dtype=np.int64),
-            acc=np.zeros((runs, fleet.parents.size * OUTCOMES)),
+            y=np.zeros((n, runs)),
+            f=np.zeros((n, runs)),
+            lane_float=np.zeros((5, runs)),
+            lane_int=np.zeros((8, runs), dtype=np.int64),
+            acc=np.zeros((fleet.parents.size * OUTCOMES, runs)),
             runs=np.zeros(runs, dtype=np.int64),
         )
         self._harvested = np.zeros(runs, dtype=np.int64)
