@@ -18,6 +18,7 @@ from leaderfollower import simulate
 from leaderfollower.engine.results import SETTLE_TOLERANCE
 from leaderfollower.scenario.bundled import bundled_scenario
 from leaderfollower.scenario.types import MonteCarlo, Output
+from leaderfollower.studies import montecarlo as montecarlo_module
 from leaderfollower.studies.montecarlo import (
     initial_conditions,
     initial_poses,
@@ -25,6 +26,7 @@ from leaderfollower.studies.montecarlo import (
     run_generator,
     run_scenario,
     slowest_results,
+    unit_draws,
     write_study,
 )
 from leaderfollower.views.plots import montecarlo_figures
@@ -66,6 +68,45 @@ def test_a_runs_generator_is_default_rng_of_seed_and_run(seed):
     for run in (0, 1, 12345, 2**32 - 1, 2**32, 2**33 + 5):
         expected = np.random.default_rng([seed, run]).uniform(-1.0, 1.0, size=(5, 3))
         assert np.array_equal(run_generator(seed, run).uniform(-1.0, 1.0, size=(5, 3)), expected)
+
+
+def test_a_batchs_seed_words_are_numpys_seed_sequence():
+    # the words PCG64 seeds itself from, against NumPy's SeedSequence run by run: the edges of
+    # the 32-bit words and random pairs
+    rng = np.random.default_rng(2026)
+    seeds = [0, 1, 7, 2**31, 2**32 - 1, *rng.integers(0, 2**32, size=6).tolist()]
+    runs = np.array([0, 1, 2, 255, 65536, 2**31 - 1, 2**32 - 1, *rng.integers(0, 2**32, size=25)], dtype=np.uint64)
+    words = np.empty((runs.size, 4), dtype=np.uint64)
+    for seed in seeds:
+        montecarlo_module._seed_words(seed, runs, words)
+        for run, got in zip(runs.tolist(), words, strict=True):
+            assert np.array_equal(got, np.random.SeedSequence([seed, run]).generate_state(4, np.uint64)), (seed, run)
+
+
+@pytest.mark.parametrize("seed", [0, 3, 2**32 - 1, 2**32, 2**40 + 3])
+def test_a_batchs_draws_are_each_runs_default_rng(seed):
+    # also where the batch path does not apply (a seed or a run past 32 bits): NumPy's own
+    batches = [list(range(40)), [9, 2, 2**32 - 1, 2], [5, 2**32, 1], [2**33 + 5]]
+    for runs in batches:
+        draws = unit_draws(seed, runs, 12)
+        expected = [np.random.default_rng([seed, run]).uniform(-1.0, 1.0, size=12) for run in runs]
+        assert np.array_equal(draws, np.array(expected))
+    assert unit_draws(seed, [], 12).shape == (0, 12)
+
+
+def test_the_batch_path_is_taken_and_checked_against_numpy(monkeypatch):
+    # on this NumPy the batch path gives NumPy's numbers, so studies take it...
+    montecarlo_module._batch_draws_are_numpys.cache_clear()
+    assert montecarlo_module._batch_draws_are_numpys()
+    # ...and a batch path that disagreed (here: wrong seed words) would be left for NumPy's own
+    monkeypatch.setattr(montecarlo_module, "_seed_words", lambda seed, runs, out: out.fill(12345))
+    montecarlo_module._batch_draws_are_numpys.cache_clear()
+    try:
+        assert not montecarlo_module._batch_draws_are_numpys()
+        expected = np.array([np.random.default_rng([4, run]).uniform(-1.0, 1.0, size=6) for run in range(8)])
+        assert np.array_equal(unit_draws(4, range(8), 6), expected)
+    finally:
+        montecarlo_module._batch_draws_are_numpys.cache_clear()
 
 
 def test_the_initial_poses_of_a_batch_are_each_runs_own(short):
