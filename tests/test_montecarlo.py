@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from leaderfollower import simulate
+from leaderfollower.engine import ensemble
 from leaderfollower.engine.results import SETTLE_TOLERANCE
 from leaderfollower.scenario.bundled import bundled_scenario
 from leaderfollower.scenario.types import MonteCarlo, Output
@@ -119,6 +120,37 @@ def test_the_initial_poses_of_a_batch_are_each_runs_own(short):
         draws = np.random.default_rng([spec.seed, run]).uniform(-1.0, 1.0, size=nominal.shape)
         assert np.array_equal(row, nominal + draws * spread)
         assert np.array_equal(row, initial_conditions(short, spec, run))
+
+
+def test_a_slow_block_gets_its_notice_once_and_a_quick_one_none():
+    said = []
+    with montecarlo_module._notice_after(0.05, "slow", said.append):
+        time.sleep(0.5)
+    assert said == ["slow"]
+    with montecarlo_module._notice_after(0.2, "quick", said.append):
+        pass
+    time.sleep(0.4)  # the timer would have fired by now
+    assert said == ["slow"]
+
+
+def test_the_progress_bar_says_when_the_engine_is_slow_to_start(short, monkeypatch, capsys):
+    # a start as slow as a compilation (here: 0.3 s against a 0.05 s threshold) is explained on
+    # stderr, with the progress bar only; a start that loads the kernel (this process has it) is not
+    montecarlo(short, runs=2, progress=True)
+    assert montecarlo_module.COMPILE_NOTICE not in capsys.readouterr().err
+    start = ensemble.RunQueue.start
+
+    def slow_start(queue, threads):
+        time.sleep(0.3)
+        start(queue, threads)
+
+    monkeypatch.setattr(ensemble.RunQueue, "start", slow_start)
+    monkeypatch.setattr(montecarlo_module, "COMPILE_NOTICE_AFTER", 0.05)
+    study = montecarlo(short, runs=2, progress=True)
+    assert montecarlo_module.COMPILE_NOTICE in capsys.readouterr().err
+    assert len(study.rows) == 2 and not study.interrupted
+    montecarlo(short, runs=2, progress=False)
+    assert montecarlo_module.COMPILE_NOTICE not in capsys.readouterr().err
 
 
 def test_same_seed_gives_an_identical_table_whatever_the_threads(short, tmp_path):

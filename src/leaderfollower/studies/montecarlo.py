@@ -16,8 +16,11 @@ import io
 import math
 import os
 import signal
-from collections.abc import Callable, Sequence
+import sys
+import threading
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -493,7 +496,8 @@ def montecarlo(
         try:
             context = _RunContext(scenario, spec, engine)
             if context.engine == "ensemble":
-                stopped = _run_on_queues(context, workers, record, received)
+                notice = (lambda line: bar.write(line, file=sys.stderr)) if progress else None
+                stopped = _run_on_queues(context, workers, record, received, notice)
             elif workers == 1:
                 for run in range(spec.runs):
                     if received or not _record_all(record, context.rows((run,))):
@@ -525,6 +529,30 @@ AHEAD_LANES = 4
 """Initial states written ahead of the runs the threads have taken, in lanes' worth per thread."""
 POLL = 0.002
 """Seconds between two looks at a queue (its ended runs, the states to write ahead)."""
+COMPILE_NOTICE_AFTER = 5.0
+"""Seconds the ensemble engine may take to start before the progress bar says why: loading its
+machine code from Numba's cache takes about a second, compiling it (its first use in an
+environment, or after the package's sources changed) about four minutes."""
+COMPILE_NOTICE = (
+    "leaderfollower: compiling the ensemble engine for this environment: a few minutes on its "
+    "first use here (later studies load it from Numba's cache)"
+)
+
+
+@contextmanager
+def _notice_after(seconds: float, message: str, write: Callable[[str], None] | None) -> Iterator[None]:
+    """Call ``write(message)`` once if the block is still running after ``seconds`` (from a
+    timer thread; nothing when ``write`` is None)."""
+    if write is None:
+        yield
+        return
+    timer = threading.Timer(seconds, write, args=(message,))
+    timer.daemon = True
+    timer.start()
+    try:
+        yield
+    finally:
+        timer.cancel()
 
 
 def _record_all(record: Callable[[dict[str, Any]], bool], rows: list[dict[str, Any]]) -> bool:
@@ -542,13 +570,18 @@ def _record_all(record: Callable[[dict[str, Any]], bool], rows: list[dict[str, A
 
 
 def _run_on_queues(
-    context: _RunContext, workers: int, record: Callable[[dict[str, Any]], bool], received: list[int]
+    context: _RunContext,
+    workers: int,
+    record: Callable[[dict[str, Any]], bool],
+    received: list[int],
+    notice: Callable[[str], None] | None = None,
 ) -> bool:
     """Run the study on the ensemble engine's run queues, ``workers`` threads sharing each
     (:class:`leaderfollower.engine.ensemble.RunQueue`). This thread writes the runs' initial
     states a few lanes ahead of the threads and turns the runs that end into rows as they end;
     returns whether it stopped early (a signal in ``received``, a KeyboardInterrupt, ``record``
-    returning False): then the runs not taken are left, and those under way end and are kept."""
+    returning False): then the runs not taken are left, and those under way end and are kept.
+    ``notice`` (the progress bar's) is told when the engine is slow to start: it is compiling."""
     scenario, total = context.scenario, context.spec.runs
     ahead = AHEAD_LANES * ensemble.LANES * workers
     stopped = False
@@ -566,7 +599,8 @@ def _run_on_queues(
             runs = [first + int(r) for r in ended]
             return _record_all(record, context.ensemble_rows(runs, queue.y0s[ended], queue.results(ended)))
 
-        queue.start(workers)
+        with _notice_after(COMPILE_NOTICE_AFTER, COMPILE_NOTICE, notice if first == 0 else None):
+            queue.start(workers)  # compiles or loads the kernel first
         published = 0
         try:
             while True:
