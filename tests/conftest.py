@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import time
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -20,6 +22,17 @@ from leaderfollower.scenario.types import (
     Robot,
     Scenario,
 )
+
+
+def wait_until(condition: Callable[[], object], what: str, timeout: float = 30.0, interval: float = 0.05) -> None:
+    """Poll ``condition()`` every ``interval`` s until it is true; fail naming ``what`` after
+    ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            pytest.fail(f"after {timeout:.0f} s: {what}")
+        time.sleep(interval)
+
 
 # Reference velocities and p(t) written out by hand with their hand-derived derivatives, so that
 # the plain oracle does not share the package's expression compiler.

@@ -11,10 +11,10 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
-import time
 from pathlib import Path
 
 import pytest
+from conftest import wait_until
 from test_cli import scenario_text
 from test_plots import make_result
 
@@ -83,15 +83,6 @@ def report(tmp_path_factory) -> Path:
         write_page(result, out / key / "report.html", plotly_src=os.path.relpath(js, out / key), back="../index.html")
     write_index(out, [], {key: result.summary() for key, result in results.items()})
     return out
-
-
-def wait_until(condition, what: str, timeout: float = 30.0) -> None:
-    """Poll ``condition()`` until it is true; fail naming ``what`` after ``timeout`` seconds."""
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            pytest.fail(f"after {timeout:.0f} s: {what}")
-        time.sleep(0.05)
 
 
 def load(driver, path: Path) -> None:

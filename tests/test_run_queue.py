@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import threading
 import time
+from functools import partial
 
 import numpy as np
 import pytest
+from conftest import wait_until
 from numba import njit
 from test_ensemble import CASES, _initial_states
 
@@ -16,6 +18,7 @@ from leaderfollower.engine.fleet import fleet_arrays
 
 FIELDS = ("status", "t_stop", "nfev", "accepted", "rejected", "samples", "initial_distance", "final_e")
 FIELDS += ("settle_time", "peak_tau", "final_theta_tilde", "bad_component")
+_wait_until = partial(wait_until, what="the queue's threads did not get there in time", timeout=60.0, interval=0.001)
 
 
 @njit(nogil=True)
@@ -75,13 +78,6 @@ def test_threads_sharing_a_queue_give_every_run_its_results_alone(case, paper):
         shared = ensemble.simulate_runs(fleet, y0s, times, solver, threads=threads)
         for field in FIELDS:
             np.testing.assert_array_equal(getattr(shared, field), getattr(alone, field), err_msg=field)
-
-
-def _wait_until(condition, seconds: float = 60.0) -> None:
-    deadline = time.monotonic() + seconds
-    while not condition():
-        assert time.monotonic() < deadline, "the queue's threads did not get there in time"
-        time.sleep(0.001)
 
 
 def test_a_queue_runs_what_is_published_and_stops_before_the_rest(paper):
