@@ -130,11 +130,46 @@ def test_lanes_vector_field_agrees_with_fleet_rhs(controller, reference, paper):
             np.testing.assert_allclose(rows[:, mine], expected_signals[:, theirs], rtol=1e-12, atol=1e-12 * scale)
 
 
+@pytest.mark.parametrize("reference", ["expression", "vanishing", "setpoint", "table"])
+def test_an_attempts_reference_table_gives_the_lanes_own_signals_and_rates(reference, paper):
+    """The reference's signals of all of an attempt's evaluations, computed in one pass of the
+    signal interpreter (_reference_table, TABLE_STAGES x LANES columns), then taken by each
+    evaluation (_given_rhs), give lanes_rhs's rates and signals at the same times to the last
+    bit, for every kind of reference (the table's: its spline lookups in the wide pass)."""
+    if reference == "table":
+        scenario = dataclasses.replace(paper("recorded-reference"), controller="adaptive")
+    else:
+        scenario = random_tree_scenario("adaptive", robots=5, seed=3)
+        if REFERENCES[reference] is not None:
+            scenario = dataclasses.replace(scenario, reference=REFERENCES[reference])
+    fleet, y0 = fleet_arrays(scenario), initial_state(scenario)
+    rng = np.random.default_rng(5)
+    evaluations = ensemble.TABLE_STAGES
+    times = rng.uniform(0.0, 40.0, evaluations * L)
+    states = y0 + rng.normal(scale=[1.0] * 3 + [0.5] * (y0.size - 3), size=(L, y0.size))
+    depth = fleet.stack.shape[0]
+    table = np.zeros(ensemble.REFERENCE_ROWS * ensemble.TABLE_WIDTH)
+    ensemble._reference_table(
+        fleet, times, evaluations * L, np.zeros(2 * depth * ensemble.TABLE_WIDTH), np.zeros(3 * depth), table
+    )
+    n = y0.size
+    y = np.ascontiguousarray(states.T).ravel()
+    for column in range(evaluations):
+        expected_dy, expected_sig = _lanes(fleet, times[column * L : (column + 1) * L], states)
+        dy, sig = np.zeros(n * L), np.zeros((fleet.parents.size + 1) * ensemble.SIG_ROWS * L)
+        scratch = np.zeros(ensemble.SCRATCH_ROWS * L)
+        ensemble._given_rhs(fleet, table, column, y, 0, dy, 0, sig, scratch, 0, L)
+        np.testing.assert_array_equal(dy.reshape(n, L).T, expected_dy)
+        np.testing.assert_array_equal(sig.reshape(-1, ensemble.SIG_ROWS, L), expected_sig)
+
+
 CASES = {
     "kinematic": lambda paper: _short(paper("paper-pe-dynamic"), "kinematic"),
     "dynamic": lambda paper: _short(paper("paper-pe-dynamic")),
     "adaptive": lambda paper: _short(paper("paper-pe-adaptive"), duration=3.0),
     "random-tree": lambda paper: _short(random_tree_scenario("adaptive", robots=6, seed=4), duration=3.0),
+    # a recorded reference: spline lookups in the reference table's pass over all of an attempt's times
+    "recorded-reference": lambda paper: _short(paper("recorded-reference"), "dynamic"),
     # output times 0.7 s apart: an attempt's few sampling lanes defer their dense output (pending tables)
     "sparse-samples": lambda paper: dataclasses.replace(_short(paper("paper-pe-dynamic")), output=Output(dt=0.7)),
 }

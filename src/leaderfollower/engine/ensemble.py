@@ -292,6 +292,12 @@ def _row(r: int) -> np.uint64:
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _wide(r: int, width: np.uint64) -> np.uint64:
+    """Element offset of row ``r`` of a flat table whose rows are ``width`` long."""
+    return uint64(r) * width
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _binary(op: int, a: float, a_dot: float, b: float, b_dot: float) -> tuple[float, float]:
     """A binary operation on dual numbers, as :func:`leaderfollower.signals.expressions.eval_signal`
     forms it (value, rate)."""
@@ -361,10 +367,14 @@ def _unary_rows(op, arg, consts, stack, va, da, lo, hi) -> None:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _signal_lanes(ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, known, out, row_value, row_rate) -> None:
+def _signal_lanes(
+    ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, known, out, row_value, row_rate, width
+) -> None:
     """Program ``index`` of the signal bank at each lane's time ``t[k]``, with its exact derivative
     (dual numbers, as :func:`leaderfollower.signals.expressions.eval_signal`), into rows
-    ``row_value`` and ``row_rate`` of ``out``. ``stack`` is a flat (2 * depth, LANES) workspace.
+    ``row_value`` and ``row_rate`` of ``out``. ``stack`` is a flat (2 * depth, width) workspace,
+    and the rows of ``out`` are ``width`` long too: LANES for one evaluation of the lanes, more for
+    several stages' times at once (:func:`_reference_table`).
 
     Values that are the same in every lane (constants, and what is computed from constants alone)
     stay scalars in ``known`` (flag, value, rate per stack level): no loop pushes them, and an
@@ -379,7 +389,7 @@ def _signal_lanes(ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, k
             sp += 1
         elif op == OP_TIME or op == OP_SPLINE:
             known[3 * sp] = 0.0
-            v0, d0 = _row(2 * sp), _row(2 * sp + 1)
+            v0, d0 = _wide(2 * sp, width), _wide(2 * sp + 1, width)
             sp += 1
             if op == OP_TIME:
                 for k in range(uint64(lo), uint64(hi)):
@@ -396,7 +406,8 @@ def _signal_lanes(ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, k
                     stack[d0 + k] = (3.0 * c0 * dx + 2.0 * c1) * dx + c2
         elif op <= OP_DIV:
             sp -= 1
-            va, da, vb, db = _row(2 * sp - 2), _row(2 * sp - 1), _row(2 * sp), _row(2 * sp + 1)
+            va, da = _wide(2 * sp - 2, width), _wide(2 * sp - 1, width)
+            vb, db = _wide(2 * sp, width), _wide(2 * sp + 1, width)
             a_known, b_known = known[3 * sp - 3] != 0.0, known[3 * sp] != 0.0
             a, a_dot, b, b_dot = known[3 * sp - 2], known[3 * sp - 1], known[3 * sp + 1], known[3 * sp + 2]
             if a_known and b_known:
@@ -412,7 +423,7 @@ def _signal_lanes(ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, k
                 else:
                     _binary_rows(OP_DIV, stack, va, da, vb, db, a_known, b_known, a, a_dot, b, b_dot, lo, hi)
         else:
-            va, da = _row(2 * sp - 2), _row(2 * sp - 1)
+            va, da = _wide(2 * sp - 2, width), _wide(2 * sp - 1, width)
             if known[3 * sp - 3] != 0.0:
                 known[3 * sp - 2], known[3 * sp - 1] = _unary(op, arg, known[3 * sp - 2], known[3 * sp - 1], consts)
             elif op == OP_SIN:  # vectorised
@@ -425,7 +436,7 @@ def _signal_lanes(ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, k
                 _unary_rows(OP_SQRT, arg, consts, stack, va, da, lo, hi)
             else:  # the rarer functions: libm, one lane at a time
                 _unary_rows(op, arg, consts, stack, va, da, lo, hi)
-    o_value, o_rate = _row(row_value), _row(row_rate)
+    o_value, o_rate = _wide(row_value, width), _wide(row_rate, width)
     if known[0] != 0.0:
         for k in range(uint64(lo), uint64(hi)):
             out[o_value + k] = known[1]
@@ -433,7 +444,7 @@ def _signal_lanes(ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, k
     else:
         for k in range(uint64(lo), uint64(hi)):
             out[o_value + k] = stack[k]
-            out[o_rate + k] = stack[uint64(LANES) + k]
+            out[o_rate + k] = stack[width + k]
 
 
 class RobotArrays(NamedTuple):
@@ -673,6 +684,18 @@ def _errors_lanes(fleet: FleetArrays, y, sig, lo: int, hi: int) -> None:
 # unchanged; the first, uncached compilation takes 118 instead of 105 s.
 
 
+# The reference's signals, in the order of the programs of the signal bank: each program's value
+# and rate go to these rows of the lanes' signal table (the reference's block), and to rows 2 p and
+# 2 p + 1 of a reference table (_reference_table).
+_PROGRAMS = ((SIGNAL_V, SIG_V, SIG_AV), (SIGNAL_OMEGA, SIG_W, SIG_AW), (SIGNAL_P, SIG_P, SIG_P + 1))
+REFERENCE_ROWS = 6
+
+TABLE_STAGES = N_STAGES
+"""Evaluations whose reference signals one interpreter pass computes: stages 1 .. 11 of an attempt
+and the 13th, at its end (see :func:`_reference_table`)."""
+TABLE_WIDTH = TABLE_STAGES * LANES
+
+
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def lanes_rhs(fleet: FleetArrays, t, y, y_row: int, dy, dy_row: int, sig, scr, stack, known, lo: int, hi: int) -> None:
     """``ẏ`` of lanes ``lo .. hi-1``, each lane at its own time ``t[k]``.
@@ -683,11 +706,51 @@ def lanes_rhs(fleet: FleetArrays, t, y, y_row: int, dy, dy_row: int, sig, scr, s
     workspaces.
     """
     ops, consts, start, breaks, coeffs = fleet.ops, fleet.consts, fleet.start, fleet.breaks, fleet.coeffs
+    ref = fleet.parents.size * SIG_ROWS
+    for index, value, rate in _PROGRAMS:
+        _signal_lanes(
+            ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, known, sig, ref + value, ref + rate,
+            uint64(LANES),
+        )  # fmt: skip
+    _fleet_lanes(fleet, y, y_row, dy, dy_row, sig, scr, lo, hi)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _reference_table(fleet: FleetArrays, t, columns: int, stack, known, table) -> None:
+    """The reference's signals at the times ``t[:columns]`` (several evaluations of every lane,
+    LANES columns each) into ``table`` (REFERENCE_ROWS rows of TABLE_WIDTH), for
+    :func:`_given_rhs`: one pass of the signal interpreter for all of an attempt's stages. The
+    interpreter's cost per operation, about two thirds of the signals' time with 16 columns, is
+    then paid once for all of them. The same operations on the same times: the same bits."""
+    ops, consts, start, breaks, coeffs = fleet.ops, fleet.consts, fleet.start, fleet.breaks, fleet.coeffs
+    for p in range(len(_PROGRAMS)):
+        index = _PROGRAMS[p][0]
+        _signal_lanes(
+            ops, consts, start, index, t, 0, columns, breaks, coeffs, stack, known, table, 2 * p, 2 * p + 1,
+            uint64(TABLE_WIDTH),
+        )  # fmt: skip
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _given_rhs(fleet, table, column: int, y, y_row: int, dy, dy_row: int, sig, scr, lo: int, hi: int) -> None:
+    """:func:`lanes_rhs` with the reference's signals taken from evaluation ``column`` of a
+    :func:`_reference_table`."""
+    ref = fleet.parents.size * SIG_ROWS
+    o_table = uint64(column * LANES)
+    for p in range(len(_PROGRAMS)):
+        o_value, o_rate = _row(ref + _PROGRAMS[p][1]), _row(ref + _PROGRAMS[p][2])
+        t_value, t_rate = _wide(2 * p, uint64(TABLE_WIDTH)) + o_table, _wide(2 * p + 1, uint64(TABLE_WIDTH)) + o_table
+        for k in range(uint64(lo), uint64(hi)):
+            sig[o_value + k] = table[t_value + k]
+            sig[o_rate + k] = table[t_rate + k]
+    _fleet_lanes(fleet, y, y_row, dy, dy_row, sig, scr, lo, hi)
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _fleet_lanes(fleet, y, y_row: int, dy, dy_row: int, sig, scr, lo: int, hi: int) -> None:
+    """The reference vehicle's and the robots' rates, the reference's signals being in ``sig``."""
     n_robots = fleet.parents.size
-    ref = n_robots * SIG_ROWS
-    for index, value, rate in ((SIGNAL_V, SIG_V, SIG_AV), (SIGNAL_OMEGA, SIG_W, SIG_AW), (SIGNAL_P, SIG_P, SIG_P + 1)):
-        _signal_lanes(ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, known, sig, ref + value, ref + rate)
-    o_ref, o_y, o_dy = _row(ref), _row(y_row), _row(dy_row)
+    o_ref, o_y, o_dy = _row(n_robots * SIG_ROWS), _row(y_row), _row(dy_row)
     for k in range(uint64(lo), uint64(hi)):  # the reference vehicle (1)
         sin_r, cos_r = sincos(y[o_y + _B_TH + k])
         v_r = sig[o_ref + _G_V + k]
@@ -724,6 +787,9 @@ class Workspace(NamedTuple):
     scr: np.ndarray  # (SCRATCH_ROWS rows)
     stack: np.ndarray  # (2 depth rows)
     known: np.ndarray  # (3 depth,) the signal evaluator's values common to all lanes
+    t_table: np.ndarray  # (TABLE_WIDTH,) the times of an attempt's evaluations, LANES each
+    ref_table: np.ndarray  # (REFERENCE_ROWS rows of TABLE_WIDTH) the reference's signals at them
+    wide_stack: np.ndarray  # (2 depth rows of TABLE_WIDTH) the signal evaluator's stack for them
     t_eval: np.ndarray  # (LANES,) time of each lane's current evaluation
     y_sample: np.ndarray  # (n rows) interpolated states at output times, a slot per column
     dy_sample: np.ndarray  # (n rows) their ẏ (not used; lanes_rhs writes it)
@@ -1147,13 +1213,26 @@ def _width(active: int) -> int:
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _stages(fleet, w, first, last, n, active) -> None:
-    """Stages ``first .. last-1`` of every active lane: their states, then the vector field."""
+def _stages(fleet, w, first, last, n, active, end) -> None:
+    """Stages ``first .. last-1`` of every active lane: their states, then the vector field. The
+    reference's signals at all their times come first, in one pass (:func:`_reference_table`),
+    with those at the end of the step after them if ``end`` (the 13th evaluation's, column
+    ``last - first`` of the table)."""
+    t, h, t_table = w.lane_float[LF_T], w.h, w.t_table
+    for s in range(first, last):
+        o = uint64((s - first) * LANES)
+        for k in range(uint64(LANES)):
+            t_table[o + k] = t[k] + C[s] * h[k]
+    columns = last - first
+    if end:
+        o = uint64(columns * LANES)
+        for k in range(uint64(LANES)):
+            t_table[o + k] = t[k] + h[k]
+        columns += 1
+    _reference_table(fleet, t_table, columns * LANES, w.wide_stack, w.known, w.ref_table)
     for s in range(first, last):
         _combine(w.stages, n, s, A[s], w.y, w.h_rows, w.y_stage)
-        for k in range(active):
-            w.t_eval[k] = w.lane_float[LF_T, k] + C[s] * w.h[k]
-        lanes_rhs(fleet, w.t_eval, w.y_stage, 0, w.stages, s * n, w.sig, w.scr, w.stack, w.known, 0, _width(active))
+        _given_rhs(fleet, w.ref_table, s - first, w.y_stage, 0, w.stages, s * n, w.sig, w.scr, 0, _width(active))
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -1353,7 +1432,7 @@ def _flush_pending(fleet, w, pw, pending, t_out, tolerance, states_out) -> None:
     """The dense output of the ``pending`` deferred steps side by side (their three more stages,
     as in the lanes), then their output samples."""
     n = w.y.size // LANES
-    _stages(fleet, pw, N_STAGES + 1, N_STAGES_EXTENDED, n, pending)
+    _stages(fleet, pw, N_STAGES + 1, N_STAGES_EXTENDED, n, pending, False)
     _dense_output(pw, n)
     _sample_entries(fleet, w, pw, pending, t_out, tolerance, states_out)
 
@@ -1426,6 +1505,9 @@ def workspaces(fleet: FleetArrays, n: int) -> tuple[Workspace, Workspace]:
         scr=np.zeros(SCRATCH_ROWS * LANES),
         stack=np.zeros(2 * depth * LANES),
         known=np.zeros(3 * depth),
+        t_table=np.zeros(TABLE_WIDTH),
+        ref_table=np.zeros(REFERENCE_ROWS * TABLE_WIDTH),
+        wide_stack=np.zeros(2 * depth * TABLE_WIDTH),
         t_eval=np.zeros(LANES),
         y_sample=np.zeros(rows),
         dy_sample=np.zeros(rows),
@@ -1590,11 +1672,9 @@ def integrate_runs(
                 w.h_rows[o + k] = w.h[k]
         for q in range(uint64(n * LANES)):
             stages[q] = f[q]
-        _stages(fleet, w, 1, N_STAGES, n, active)
+        _stages(fleet, w, 1, N_STAGES, n, active, True)
         _combine(stages, n, N_STAGES, B, y, w.h_rows, y_new)
-        for k in range(active):
-            w.t_eval[k] = lf[LF_T, k] + w.h[k]
-        lanes_rhs(fleet, w.t_eval, y_new, 0, stages, N_STAGES * n, w.sig, w.scr, w.stack, w.known, 0, _width(active))
+        _given_rhs(fleet, w.ref_table, N_STAGES - 1, y_new, 0, stages, N_STAGES * n, w.sig, w.scr, 0, _width(active))
 
         # SciPy's error norm, then each lane's own accept/reject and next step size.
         _error_sums(w, n, rtol, atol)
@@ -1650,7 +1730,7 @@ def integrate_runs(
             if pending > 0:
                 _flush_pending(fleet, w, pw, pending, t_out, tolerance, states_out)
                 pending = 0
-            _stages(fleet, w, N_STAGES + 1, N_STAGES_EXTENDED, n, active)
+            _stages(fleet, w, N_STAGES + 1, N_STAGES_EXTENDED, n, active, False)
             _dense_output(w, n)
             _sample_entries(fleet, w, w, active, t_out, tolerance, states_out)
         elif sampled > 0:
