@@ -1217,7 +1217,9 @@ def _stages(fleet, w, first, last, n, active, end) -> None:
     """Stages ``first .. last-1`` of every active lane: their states, then the vector field. The
     reference's signals at all their times come first, in one pass (:func:`_reference_table`),
     with those at the end of the step after them if ``end`` (the 13th evaluation's, column
-    ``last - first`` of the table)."""
+    ``last - first`` of the table). The table has a column for every lane, the inactive ones on
+    stale times (never read): one pass over whole evaluations costs less than one per
+    evaluation even for a few active lanes."""
     t, h, t_table = w.lane_float[LF_T], w.h, w.t_table
     for s in range(first, last):
         o = uint64((s - first) * LANES)
@@ -1674,6 +1676,7 @@ def integrate_runs(
             stages[q] = f[q]
         _stages(fleet, w, 1, N_STAGES, n, active, True)
         _combine(stages, n, N_STAGES, B, y, w.h_rows, y_new)
+        # at the step's end: the table's last column (_stages from stage 1 to N_STAGES - 1, then the end)
         _given_rhs(fleet, w.ref_table, N_STAGES - 1, y_new, 0, stages, N_STAGES * n, w.sig, w.scr, 0, _width(active))
 
         # SciPy's error norm, then each lane's own accept/reject and next step size.
