@@ -688,7 +688,7 @@ def _errors_lanes(fleet: FleetArrays, y, sig, lo: int, hi: int) -> None:
 # and rate go to these rows of the lanes' signal table (the reference's block), and to rows 2 p and
 # 2 p + 1 of a reference table (_reference_table).
 _PROGRAMS = ((SIGNAL_V, SIG_V, SIG_AV), (SIGNAL_OMEGA, SIG_W, SIG_AW), (SIGNAL_P, SIG_P, SIG_P + 1))
-REFERENCE_ROWS = 6
+REFERENCE_ROWS = 2 * len(_PROGRAMS)  # a value and a rate per program
 
 TABLE_STAGES = N_STAGES
 """Evaluations whose reference signals one interpreter pass computes: stages 1 .. 11 of an attempt
