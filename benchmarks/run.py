@@ -17,15 +17,23 @@
 7. ``Result.summary()`` of 1000 robots and 10 001 samples, against one pass over ``|e|``.
 8. the ensemble engine (runs side by side in SIMD lanes) against dop853.integrate on the same
    runs, and the montecarlo study with either engine, all over all cores.
+9. the montecarlo study against the montecarlo of the day the ensemble engine's issue was filed
+   (commit ISSUE_12_BASELINE, extracted from this clone's history), on the same runs, each in a
+   process of its own, interleaved: the ratios the issue's targets are stated in.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import io
+import json
 import math
 import os
+import shutil
+import subprocess
 import sys
+import tarfile
 import time
 from pathlib import Path
 
@@ -431,12 +439,121 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
         )
 
 
+ISSUE_12_BASELINE = "b3530d8"
+"""The last commit before the ensemble engine's first draft: its ``montecarlo`` is the "today" of
+issue 12's targets (one run at a time on the compiled engine, libm's sin and cos)."""
+REPOSITORY = Path(__file__).resolve().parents[1]
+BASELINE_DIR = REPOSITORY / "build" / f"baseline-{ISSUE_12_BASELINE}"
+STUDY_TIMER = Path(__file__).resolve().parent / "study_timer.py"
+
+
+def _baseline_sources() -> Path | None:
+    """The baseline commit's ``src`` tree, extracted once into build/ (where its Numba cache then
+    stays); None when this clone's history does not hold the commit (a shallow clone)."""
+    if (BASELINE_DIR / "src" / "leaderfollower").is_dir():
+        return BASELINE_DIR / "src"
+    archive = subprocess.run(
+        ["git", "-C", str(REPOSITORY), "archive", "--format=tar", ISSUE_12_BASELINE, "src"],
+        capture_output=True,
+        check=False,
+    )
+    if archive.returncode != 0:
+        return None
+    partial = BASELINE_DIR.with_name(BASELINE_DIR.name + ".partial")
+    if partial.exists():
+        shutil.rmtree(partial)
+    partial.mkdir(parents=True)
+    with tarfile.open(fileobj=io.BytesIO(archive.stdout)) as tar:
+        tar.extractall(partial, filter="data")
+    partial.rename(BASELINE_DIR)
+    return BASELINE_DIR / "src"
+
+
+class _StudyProcess:
+    """A :mod:`study_timer` process on the sources of ``source``: one study per :meth:`time`."""
+
+    def __init__(self, source: Path, controller: str, duration: float, runs: int, workers: int) -> None:
+        environment = dict(os.environ, PYTHONPATH=str(source))
+        self.process = subprocess.Popen(
+            [sys.executable, str(STUDY_TIMER), controller, str(duration), str(runs), str(workers)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+            env=environment,
+            cwd=str(REPOSITORY / "build"),
+        )
+        if self.process.stdout.readline().strip() != "ready":
+            raise RuntimeError(f"the study timer on {source} did not start")
+
+    def time(self) -> tuple[float, np.ndarray]:
+        self.process.stdin.write("go\n")
+        self.process.stdin.flush()
+        answer = json.loads(self.process.stdout.readline())
+        return answer["wall"], np.array(answer["final_e"], dtype=float)
+
+    def close(self) -> None:
+        self.process.stdin.close()
+        self.process.wait(timeout=60)
+
+
+# Issue 12's targets, robot-seconds per wall second on its machine; the adaptive one as a ratio.
+ISSUE_12_TARGETS = {("kinematic", 30.0): 1e6, ("dynamic", 30.0): 1.5e5, ("dynamic", 100.0): 1.5e5}
+ISSUE_12_ADAPTIVE_RATIO = 3.0
+RTOL, ATOL = 1e-6, 1e-8  # the studies' solver tolerances
+
+
+def against_baseline(runs: int) -> None:
+    """9. montecarlo now against montecarlo at ISSUE_12_BASELINE, same runs, interleaved passes."""
+    cores = os.cpu_count() or 1
+    print(
+        f"9. montecarlo against montecarlo at {ISSUE_12_BASELINE} (issue 12's baseline), {runs} runs as in 8, "
+        f"{cores} threads, each in its own process, best of {ENSEMBLE_PASSES[0]} to {ENSEMBLE_PASSES[1]} "
+        f"interleaved passes ({ENSEMBLE_BUDGET:.0f} s per case)"
+    )
+    baseline = _baseline_sources()
+    if baseline is None:
+        print(f"   not measured: commit {ISSUE_12_BASELINE} is not in this clone's history (a shallow clone?)")
+        return
+    for controller, duration in (("kinematic", 30.0), ("dynamic", 30.0), ("dynamic", 100.0), ("adaptive", 30.0)):
+        processes = {
+            "baseline": _StudyProcess(baseline, controller, duration, runs, cores),
+            "now": _StudyProcess(REPOSITORY / "src", controller, duration, runs, cores),
+        }
+        best, final_e = {name: np.inf for name in processes}, {}
+        passes, began = 0, time.perf_counter()
+        while passes < ENSEMBLE_PASSES[1] and (
+            passes < ENSEMBLE_PASSES[0] or time.perf_counter() - began < ENSEMBLE_BUDGET
+        ):
+            passes += 1
+            for name, process in processes.items():
+                wall, final_e[name] = process.time()
+                best[name] = min(best[name], wall)
+        for process in processes.values():
+            process.close()
+        robots = final_e["now"].shape[1]
+        rate = {name: runs * robots * duration / wall for name, wall in best.items()}
+        ratio = rate["now"] / rate["baseline"]
+        # the baseline's sin and cos were libm's: its runs take slightly other steps, so the same
+        # runs agree to the solver's tolerances, not to the bit
+        agree = np.abs(final_e["now"] - final_e["baseline"]) <= RTOL * np.abs(final_e["baseline"]) + ATOL
+        target = (
+            f"target {ISSUE_12_ADAPTIVE_RATIO:.0f}x"
+            if controller == "adaptive"
+            else f"target {ISSUE_12_TARGETS[(controller, duration)]:.3g}"
+        )
+        print(
+            f"   {controller:9s} {duration:5.0f} s   baseline {rate['baseline']:8.3g}   now {rate['now']:8.3g} "
+            f"({ratio:4.2f}x, {target})   final |e| of every robot within {RTOL:g} relative + {ATOL:g}: "
+            f"{100 * np.mean(np.all(agree, axis=1)):.1f}% of runs   ({passes} passes)"
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", type=int, default=200, help="runs per Monte-Carlo measurement")
     parser.add_argument(
         "--only",
-        choices=("single", "throughput", "scaling", "sweep", "sampled", "run", "summary", "ensemble"),
+        choices=("single", "throughput", "scaling", "sweep", "sampled", "run", "summary", "ensemble", "baseline"),
         default=None,
     )
     args = parser.parse_args()
@@ -456,6 +573,8 @@ def main() -> None:
         summary_cost()
     if args.only in (None, "ensemble"):
         ensemble_throughput(args.runs)
+    if args.only in (None, "baseline"):
+        against_baseline(args.runs)
 
 
 if __name__ == "__main__":
