@@ -21,12 +21,14 @@ from leaderfollower.scenario.bundled import bundled_scenario
 from leaderfollower.scenario.types import MonteCarlo, Output
 from leaderfollower.studies import montecarlo as montecarlo_module
 from leaderfollower.studies.montecarlo import (
+    RowTable,
     initial_conditions,
     initial_poses,
     montecarlo,
     run_generator,
     run_scenario,
     slowest_results,
+    study_columns,
     unit_draws,
     write_study,
 )
@@ -151,6 +153,62 @@ def test_the_progress_bar_says_when_the_engine_is_slow_to_start(short, monkeypat
     assert len(study.rows) == 2 and not study.interrupted
     montecarlo(short, runs=2, progress=False)
     assert montecarlo_module.COMPILE_NOTICE not in capsys.readouterr().err
+
+
+def _rows_of(scenario, count, seed=3):
+    """Rows as a study records them, in a shuffled order: statuses, messages, NaN cells, -0.0."""
+    columns = study_columns(scenario)
+    rng = np.random.default_rng(seed)
+    rows = []
+    for run in rng.permutation(count):
+        row = {column: float(rng.normal()) for column in columns[2:-1]}
+        status = ("ok", "diverged", "failed")[run % 3]
+        row.update(run=int(run), status=status, message="" if status == "ok" else f"run {run} stopped at t = 1 s")
+        row[columns[5]] = float("nan") if run % 4 == 0 else -0.0 if run % 4 == 1 else row[columns[5]]
+        rows.append({column: row[column] for column in columns})
+    return columns, rows
+
+
+def test_the_row_table_gives_back_the_rows_recorded_in_run_order(short):
+    columns, rows = _rows_of(short, 500)
+    table = RowTable(columns)
+    for row in rows:
+        table.append(row)
+    table = table.sorted_by_run()
+    expected = sorted(rows, key=lambda row: row["run"])
+    assert len(table) == len(expected)
+    for got, want in zip(table, expected, strict=True):
+        assert list(got) == list(columns)
+        for column in columns:
+            assert type(got[column]) is type(want[column]), column
+            if isinstance(want[column], float):
+                assert np.float64(got[column]).tobytes() == np.float64(want[column]).tobytes(), column
+            else:
+                assert got[column] == want[column], column
+    assert table[-1]["run"] == len(table) - 1
+    assert [row["run"] for row in table[10:13]] == [10, 11, 12]
+    with pytest.raises(IndexError):
+        table[len(table)]
+
+
+def test_the_row_table_holds_a_row_in_a_few_hundred_bytes(short):
+    """The whole table of a study stays in memory (its summary and figures need it): 8 bytes a
+    number, not a Python object each (rows as tuples took about 1.2 kB a run here)."""
+    import tracemalloc
+
+    columns, rows = _rows_of(short, 2000)
+    rows = [dict(row, status="ok", message="") for row in rows] * 25  # 50 000 rows
+    tracemalloc.start()
+    try:
+        table = RowTable(columns)
+        for row in rows:
+            table.append(row)
+        table = table.sorted_by_run()
+        held, _ = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    numbers = len(columns) - 3
+    assert held / len(rows) < 1.6 * (8 * numbers + 9) + 16, f"{held / len(rows):.0f} bytes a row"
 
 
 def test_same_seed_gives_an_identical_table_whatever_the_threads(short, tmp_path):

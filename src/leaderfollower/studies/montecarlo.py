@@ -187,22 +187,72 @@ def run_scenario(scenario: Scenario, spec: MonteCarlo, run: int) -> Scenario:
 
 
 class RowTable(Sequence[dict[str, Any]]):
-    """A study's rows kept as tuples of their values (a third of the memory of dicts: a study of
-    10^6 runs holds its table), handed out as dicts of the columns."""
+    """A study's rows kept as columns, handed out as dicts of the columns: the run ids, each
+    row's status as a code, every number in one float64 table, and the messages of the runs that
+    have one. As tuples of Python objects, the rows of a four-robot study took about 1.2 kB a run
+    (its memory grew by 15 MB a second in a study of short runs); as columns, 8 bytes a number.
+    A Python float holds a float64 exactly: the rows handed out are the rows recorded."""
 
-    __slots__ = ("columns", "_values")
+    __slots__ = ("columns", "_runs", "_status", "_statuses", "_numbers", "_messages", "_count")
 
-    def __init__(self, columns: tuple[str, ...], values: list[tuple[Any, ...]]) -> None:
+    def __init__(self, columns: tuple[str, ...]) -> None:
+        if columns[:2] != ("run", "status") or columns[-1] != "message":
+            raise ValueError(f"a study's columns are run, status, its numbers, message: not {columns}")
         self.columns = columns
-        self._values = values
+        self._runs = np.empty(0, dtype=np.int64)
+        self._status = np.empty(0, dtype=np.int8)
+        self._statuses: list[str] = []
+        self._numbers = np.empty((0, len(columns) - 3))
+        self._messages: dict[int, str] = {}
+        self._count = 0
+
+    def append(self, row: dict[str, Any]) -> None:
+        """Add ``row`` (a dict of the columns) at the end."""
+        index = self._count
+        if index == self._runs.size:  # grow by half: amortised O(1), at most 1.5x the rows' memory
+            capacity = max(64, index + index // 2)
+            self._runs = np.resize(self._runs, capacity)
+            self._status = np.resize(self._status, capacity)
+            self._numbers = np.resize(self._numbers, (capacity, self._numbers.shape[1]))
+        status = row["status"]
+        if status not in self._statuses:
+            self._statuses.append(status)
+        self._runs[index] = row["run"]
+        self._status[index] = self._statuses.index(status)
+        self._numbers[index] = [row[column] for column in self.columns[2:-1]]
+        if row["message"]:
+            self._messages[index] = row["message"]
+        self._count = index + 1
+
+    def sorted_by_run(self) -> RowTable:
+        """The same rows in the order of their run ids."""
+        order = np.argsort(self._runs[: self._count], kind="stable")
+        table = RowTable(self.columns)
+        table._runs = self._runs[order]
+        table._status = self._status[order]
+        table._statuses = list(self._statuses)
+        table._numbers = self._numbers[order]
+        position = np.empty_like(order)
+        position[order] = np.arange(order.size)
+        table._messages = {int(position[index]): message for index, message in self._messages.items()}
+        table._count = self._count
+        return table
 
     def __len__(self) -> int:
-        return len(self._values)
+        return self._count
+
+    def _row(self, index: int) -> dict[str, Any]:
+        row: dict[str, Any] = {"run": int(self._runs[index]), "status": self._statuses[self._status[index]]}
+        row.update(zip(self.columns[2:-1], self._numbers[index].tolist(), strict=True))
+        row["message"] = self._messages.get(index, "")
+        return row
 
     def __getitem__(self, index: int | slice) -> Any:
         if isinstance(index, slice):
-            return [dict(zip(self.columns, values, strict=True)) for values in self._values[index]]
-        return dict(zip(self.columns, self._values[index], strict=True))
+            return [self._row(k) for k in range(*index.indices(self._count))]
+        if not -self._count <= index < self._count:
+            raise IndexError(f"row {index} of {self._count}")
+        return self._row(index % self._count)
 
 
 @dataclass(frozen=True)
@@ -477,13 +527,13 @@ def montecarlo(
     spec = dataclasses.replace(spec, runs=spec.runs if runs is None else runs, seed=spec.seed if seed is None else seed)
     workers = min(workers or os.cpu_count() or 1, spec.runs)
     columns = study_columns(scenario)
-    rows: dict[int, tuple[Any, ...]] = {}
+    rows = RowTable(columns)  # in the order the runs end
     stopped = False
     bar = tqdm(total=spec.runs, unit="run", disable=not progress, smoothing=0.1, dynamic_ncols=True)
 
     def record(row: dict[str, Any]) -> bool:
-        """Keep a finished row (as a tuple: see RowTable); False when the study must stop."""
-        rows[row["run"]] = tuple(row[column] for column in columns)
+        """Keep a finished row (as columns: see RowTable); False when the study must stop."""
+        rows.append(row)
         bar.update(1)
         keep_going = True
         if on_row is not None and on_row(row) is False:
@@ -513,7 +563,7 @@ def montecarlo(
         scenario=scenario,
         spec=spec,
         columns=columns,
-        rows=RowTable(columns, [rows[k] for k in sorted(rows)]),
+        rows=rows.sorted_by_run(),
         interrupted=stopped or bool(received),
         stop_signal=received[0] if received else 0,
     )
