@@ -212,6 +212,14 @@ A compile-time constant of the kernels; Numba's cache is per CPU, and so is Open
 LANES = 16
 """Runs integrated side by side by one thread (a compile-time constant of the kernels)."""
 
+FULL_WIDTH = LANES
+"""Lanes every pass of the vector field computes, however few are active (the others on stale
+values, never read). LLVM compiles a lane loop to a vector body of several registers' width and
+a scalar remainder: with 512-bit registers (AMD Zen 5) a pass over 8 or 12 lanes ran scalar code
+and cost 1.6x one over all 16 (adaptive robot loop, 250-262 against 157-166 ns), so the passes
+over the active lanes rounded up to 4, as they were, made a study's drain (and the adaptive
+loop's deferred samples) the slowest part of it."""
+
 ALONE_BELOW = 5
 """When fewer lanes than this are left and no run waits, each goes to the hand-over pool, where
 the first thread with empty lanes finishes it alone in the scalar engine, longest first
@@ -1206,20 +1214,13 @@ def _combine(stages, n, count, weights, y, h_rows, out) -> None:
         out[q] = y[q] + out[q] * h_rows[q]
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
-def _width(active: int) -> int:
-    """Lanes a vector-field pass computes: the active ones, rounded up to whole 4-wide vectors."""
-    return min(LANES, (active + 3) & -4)
-
-
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _stages(fleet, w, first, last, n, active, end) -> None:
-    """Stages ``first .. last-1`` of every active lane: their states, then the vector field. The
+def _stages(fleet, w, first, last, n, end) -> None:
+    """Stages ``first .. last-1`` of every lane: their states, then the vector field. The
     reference's signals at all their times come first, in one pass (:func:`_reference_table`),
     with those at the end of the step after them if ``end`` (the 13th evaluation's, column
-    ``last - first`` of the table). The table has a column for every lane, the inactive ones on
-    stale times (never read): one pass over whole evaluations costs less than one per
-    evaluation even for a few active lanes."""
+    ``last - first`` of the table). Every pass computes all LANES lanes, the inactive ones on
+    stale values (never read): see :data:`FULL_WIDTH`."""
     t, h, t_table = w.lane_float[LF_T], w.h, w.t_table
     for s in range(first, last):
         o = uint64((s - first) * LANES)
@@ -1234,7 +1235,7 @@ def _stages(fleet, w, first, last, n, active, end) -> None:
     _reference_table(fleet, t_table, columns * LANES, w.wide_stack, w.known, w.ref_table)
     for s in range(first, last):
         _combine(w.stages, n, s, A[s], w.y, w.h_rows, w.y_stage)
-        _given_rhs(fleet, w.ref_table, s - first, w.y_stage, 0, w.stages, s * n, w.sig, w.scr, 0, _width(active))
+        _given_rhs(fleet, w.ref_table, s - first, w.y_stage, 0, w.stages, s * n, w.sig, w.scr, 0, FULL_WIDTH)
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -1358,9 +1359,9 @@ def _flush_samples(fleet, w, slots, tolerance, states_out) -> None:
     outcomes into its lane's accumulators, in the order the samples were queued (per lane, time
     order)."""
     if fleet.controller == KINEMATIC:  # the outcomes need only e: no vector field
-        _errors_lanes(fleet, w.y_sample, w.sig, 0, _width(slots))
+        _errors_lanes(fleet, w.y_sample, w.sig, 0, FULL_WIDTH)
     else:
-        lanes_rhs(fleet, w.t_sample, w.y_sample, 0, w.dy_sample, 0, w.sig, w.scr, w.stack, w.known, 0, _width(slots))
+        lanes_rhs(fleet, w.t_sample, w.y_sample, 0, w.dy_sample, 0, w.sig, w.scr, w.stack, w.known, 0, FULL_WIDTH)
     _record_samples(fleet, w, slots, tolerance, states_out)
 
 
@@ -1434,7 +1435,7 @@ def _flush_pending(fleet, w, pw, pending, t_out, tolerance, states_out) -> None:
     """The dense output of the ``pending`` deferred steps side by side (their three more stages,
     as in the lanes), then their output samples."""
     n = w.y.size // LANES
-    _stages(fleet, pw, N_STAGES + 1, N_STAGES_EXTENDED, n, pending, False)
+    _stages(fleet, pw, N_STAGES + 1, N_STAGES_EXTENDED, n, False)
     _dense_output(pw, n)
     _sample_entries(fleet, w, pw, pending, t_out, tolerance, states_out)
 
@@ -1674,14 +1675,16 @@ def integrate_runs(
                 w.h_rows[o + k] = w.h[k]
         for q in range(uint64(n * LANES)):
             stages[q] = f[q]
-        _stages(fleet, w, 1, N_STAGES, n, active, True)
+        _stages(fleet, w, 1, N_STAGES, n, True)
         _combine(stages, n, N_STAGES, B, y, w.h_rows, y_new)
         # at the step's end: the table's last column (_stages from stage 1 to N_STAGES - 1, then the end)
-        _given_rhs(fleet, w.ref_table, N_STAGES - 1, y_new, 0, stages, N_STAGES * n, w.sig, w.scr, 0, _width(active))
+        _given_rhs(fleet, w.ref_table, N_STAGES - 1, y_new, 0, stages, N_STAGES * n, w.sig, w.scr, 0, FULL_WIDTH)
 
         # SciPy's error norm, then each lane's own accept/reject and next step size.
         _error_sums(w, n, rtol, atol)
         sampled = 0  # accepted lanes whose step passed an output time
+        for k in range(active, LANES):  # the inactive lanes keep the state they were left with
+            w.mask[k] = 0.0
         for k in range(active):
             w.entry_first[k] = w.entry_stop[k] = 0
             li[LI_NFEV, k] += N_STAGES
@@ -1733,7 +1736,7 @@ def integrate_runs(
             if pending > 0:
                 _flush_pending(fleet, w, pw, pending, t_out, tolerance, states_out)
                 pending = 0
-            _stages(fleet, w, N_STAGES + 1, N_STAGES_EXTENDED, n, active, False)
+            _stages(fleet, w, N_STAGES + 1, N_STAGES_EXTENDED, n, False)
             _dense_output(w, n)
             _sample_entries(fleet, w, w, active, t_out, tolerance, states_out)
         elif sampled > 0:
