@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import logging
 import math
 import os
 import signal
@@ -297,6 +298,15 @@ def _dask_client(args: argparse.Namespace):
     return Client(cluster), cluster
 
 
+def _quiet_distributed() -> None:
+    """Silence Dask's loggers for the cluster's shutdown: its threads race the close (a worker's
+    heartbeat to a scheduler already gone, after a Ctrl-C) and log tracebacks of what the sweep
+    no longer needs; what the sweep needed to know it has already reported."""
+    names = [name for name in logging.root.manager.loggerDict if name.startswith("distributed.")]
+    for name in ["distributed", *names]:
+        logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+
+
 def _run_sweep(sweep, args: argparse.Namespace) -> int | None:
     """Run ``sweep`` into ``--out`` on the cluster the arguments name and summarise it; returns an
     exit code to stop with (interrupted), or None when every chunk is on disk."""
@@ -321,6 +331,7 @@ def _run_sweep(sweep, args: argparse.Namespace) -> int | None:
         return EXIT_INTERRUPTED
     finally:
         bar.close()
+        _quiet_distributed()
         client.close()
         if cluster is not None:
             cluster.close()
