@@ -12,7 +12,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import njit, uint64
 
 from leaderfollower.core import control, model
 from leaderfollower.core.layout import (
@@ -29,8 +29,12 @@ from leaderfollower.core.layout import (
     X,
     Y,
 )
+from leaderfollower.signals.columns import eval_signal_columns
 from leaderfollower.signals.expressions import eval_signal
 from leaderfollower.signals.reference import SIGNAL_OMEGA, SIGNAL_P, SIGNAL_V
+
+REFERENCE_PROGRAMS = (SIGNAL_V, SIGNAL_OMEGA, SIGNAL_P)
+"""The reference's programs in the order of :func:`reference_columns`'s rows: v_r, ω_r, p."""
 
 # Columns of the per-robot signal table filled by every evaluation of the vector field.
 E = 0  # e_θ, e_x, e_y (5)
@@ -80,6 +84,41 @@ def fleet_rhs(t: float, y: np.ndarray, fleet: FleetArrays, dy: np.ndarray, signa
     v_r, v_r_dot = eval_signal(ops, consts, start, SIGNAL_V, t, breaks, coeffs, stack)
     w_r, w_r_dot = eval_signal(ops, consts, start, SIGNAL_OMEGA, t, breaks, coeffs, stack)
     p, p_dot = eval_signal(ops, consts, start, SIGNAL_P, t, breaks, coeffs, stack)
+    fleet_rhs_given(v_r, v_r_dot, w_r, w_r_dot, p, p_dot, y, fleet, dy, signals)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def reference_columns(fleet: FleetArrays, t: np.ndarray, count: int, width, stack, known, out) -> None:
+    """The reference's signals at the times ``t[:count]`` in one pass of the signal interpreter
+    (:func:`leaderfollower.signals.columns.eval_signal_columns`, eval_signal's arithmetic):
+    v_r, v̇_r, ω_r, ω̇_r, p, ṗ in rows 0-5 of the flat table ``out``, whose rows are ``width``
+    long; ``stack`` (2 depth x width) and ``known`` (3 depth) are workspaces. A DOP853 attempt
+    knows the times of its stages before it evaluates them: one pass for all of them costs a
+    fraction of one per stage (:func:`fleet_rhs_at`)."""
+    ops, consts, start, breaks, coeffs = fleet.ops, fleet.consts, fleet.start, fleet.breaks, fleet.coeffs
+    row = uint64(width)  # unsigned: the interpreter's loops index with unsigned offsets
+    for p in range(len(REFERENCE_PROGRAMS)):
+        eval_signal_columns(
+            ops, consts, start, REFERENCE_PROGRAMS[p], t, 0, count, breaks, coeffs, stack, known, out, 2 * p,
+            2 * p + 1, row,
+        )  # fmt: skip
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def fleet_rhs_at(column: int, reference: np.ndarray, width, y, fleet: FleetArrays, dy, signals) -> None:
+    """:func:`fleet_rhs` at the time of column ``column`` of a :func:`reference_columns` table."""
+    o, row = uint64(column), uint64(width)
+    fleet_rhs_given(
+        reference[o], reference[row + o], reference[uint64(2) * row + o], reference[uint64(3) * row + o],
+        reference[uint64(4) * row + o], reference[uint64(5) * row + o], y, fleet, dy, signals,
+    )  # fmt: skip
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def fleet_rhs_given(
+    v_r: float, v_r_dot: float, w_r: float, w_r_dot: float, p: float, p_dot: float, y, fleet: FleetArrays, dy, signals
+) -> None:
+    """:func:`fleet_rhs` with the reference's signals given: v_r, ω_r, p and their rates."""
     dy[0], dy[1], dy[2] = model.unicycle_rates(y[2], v_r, w_r)
 
     controller = fleet.controller

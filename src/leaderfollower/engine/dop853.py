@@ -12,7 +12,7 @@ import numpy as np
 from numba import njit
 from scipy.integrate._ivp import dop853_coefficients as _tableau
 
-from leaderfollower.core.closedloop import SIGNAL_COLUMNS, FleetArrays, fleet_rhs
+from leaderfollower.core.closedloop import SIGNAL_COLUMNS, FleetArrays, fleet_rhs, fleet_rhs_at, reference_columns
 from leaderfollower.engine._blas import combine_rows, dot_self
 
 N_STAGES = _tableau.N_STAGES  # 12
@@ -30,8 +30,10 @@ MIN_FACTOR = 0.2
 MAX_FACTOR = 10.0
 ERROR_EXPONENT = -1.0 / 8.0  # -1 / (error estimator order + 1)
 
-# The stages call the vector field 10^5 times a run; this copy is inlined into the stage loop.
-_stage_rhs = njit(nogil=True, error_model="numpy", inline="always")(fleet_rhs.py_func)
+REFERENCE_COLUMNS = 16
+"""Times of an attempt whose reference signals one interpreter pass computes: stages 1-11 and the
+13th evaluation (12), padded to 16 so that each of the interpreter's loops is one whole vector
+body (with 512-bit registers; fewer would run its scalar remainder)."""
 
 FINISHED, DIVERGED, FAILED, TOO_MANY_STEPS = 0, 1, 2, 3
 """Status codes: reached the end; state non-finite or past the bound; step size underflow; more
@@ -153,6 +155,12 @@ def advance(
     combination = np.empty(n)
     F = np.empty((INTERPOLATOR_POWER, n))
     n_out = t_out.size
+    # the reference's signals at an attempt's 12 evaluation times, in one pass (reference_columns)
+    times = np.empty(REFERENCE_COLUMNS)
+    reference = np.empty(6 * REFERENCE_COLUMNS)
+    depth = max(fleet.stack.shape[0], 1)
+    wide_stack = np.empty(2 * depth * REFERENCE_COLUMNS)
+    known = np.empty(3 * depth)
 
     while t < t_end:
         if accepted >= max_steps:
@@ -172,12 +180,17 @@ def advance(
 
             K[0] = f
             for s in range(1, N_STAGES):
+                times[s - 1] = t + C[s] * h
+            for c in range(N_STAGES - 1, REFERENCE_COLUMNS):
+                times[c] = t + h  # the 13th evaluation's time, then padding
+            reference_columns(fleet, times, REFERENCE_COLUMNS, REFERENCE_COLUMNS, wide_stack, known, reference)
+            for s in range(1, N_STAGES):
                 _stage_state(K, y, s, h, combination, y_stage)
-                _stage_rhs(t + C[s] * h, y_stage, fleet, K[s], signals)
+                fleet_rhs_at(s - 1, reference, REFERENCE_COLUMNS, y_stage, fleet, K[s], signals)
             combine_rows(K, N_STAGES, B, combination)
             for j in range(n):
                 y_new[j] = y[j] + h * combination[j]
-            fleet_rhs(t + h, y_new, fleet, K[N_STAGES], signals)
+            fleet_rhs_at(N_STAGES - 1, reference, REFERENCE_COLUMNS, y_new, fleet, K[N_STAGES], signals)
             nfev += N_STAGES
 
             for j in range(n):

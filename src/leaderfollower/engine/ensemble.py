@@ -46,7 +46,7 @@ from numba import int64, njit, types, uint64
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-from leaderfollower.core.closedloop import FleetArrays
+from leaderfollower.core.closedloop import REFERENCE_PROGRAMS, FleetArrays, reference_columns
 from leaderfollower.core.control import formation_error
 from leaderfollower.core.layout import (
     ADAPTIVE,
@@ -86,25 +86,7 @@ from leaderfollower.engine.dop853 import (
 )
 from leaderfollower.engine.results import SETTLE_TOLERANCE
 from leaderfollower.scenario.types import Solver
-from leaderfollower.signals.expressions import (
-    OP_ABS,
-    OP_ADD,
-    OP_CONST,
-    OP_COS,
-    OP_DIV,
-    OP_EXP,
-    OP_LOG,
-    OP_MUL,
-    OP_NEG,
-    OP_POW,
-    OP_SIN,
-    OP_SPLINE,
-    OP_SQRT,
-    OP_SUB,
-    OP_TAN,
-    OP_TANH,
-    OP_TIME,
-)
+from leaderfollower.signals.columns import eval_signal_columns
 from leaderfollower.signals.reference import SIGNAL_OMEGA, SIGNAL_P, SIGNAL_V
 from leaderfollower.signals.trig import sincos
 
@@ -216,9 +198,9 @@ FULL_WIDTH = LANES
 """Lanes every pass of the vector field computes, however few are active (the others on stale
 values, never read). LLVM compiles a lane loop to a vector body of several registers' width and
 a scalar remainder: with 512-bit registers (AMD Zen 5) a pass over 8 or 12 lanes ran scalar code
-and cost 1.6x one over all 16 (adaptive robot loop, 250-262 against 157-166 ns), so the passes
-over the active lanes rounded up to 4, as they were, made a study's drain (and the adaptive
-loop's deferred samples) the slowest part of it."""
+and cost 1.6x one over all 16 (adaptive robot loop, 250-262 against 157-166 ns): the passes over
+the active lanes rounded up to 4, as they were, made a draining batch's attempts (and the
+adaptive loop's deferred samples) cost more than full ones."""
 
 ALONE_BELOW = 5
 """When fewer lanes than this are left and no run waits, each goes to the hand-over pool, where
@@ -303,156 +285,6 @@ def _row(r: int) -> np.uint64:
 def _wide(r: int, width: np.uint64) -> np.uint64:
     """Element offset of row ``r`` of a flat table whose rows are ``width`` long."""
     return uint64(r) * width
-
-
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _binary(op: int, a: float, a_dot: float, b: float, b_dot: float) -> tuple[float, float]:
-    """A binary operation on dual numbers, as :func:`leaderfollower.signals.expressions.eval_signal`
-    forms it (value, rate)."""
-    if op == OP_ADD:
-        return a + b, a_dot + b_dot
-    if op == OP_SUB:
-        return a - b, a_dot - b_dot
-    if op == OP_MUL:
-        return a * b, a_dot * b + a * b_dot
-    return a / b, (a_dot * b - a * b_dot) / (b * b)
-
-
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _unary(op: int, arg: float, a: float, a_dot: float, consts) -> tuple[float, float]:
-    """A function of one dual number, as eval_signal forms it (value, rate)."""
-    if op == OP_SIN:
-        s, c = sincos(a)
-        return s, c * a_dot
-    if op == OP_COS:
-        s, c = sincos(a)
-        return c, -s * a_dot
-    if op == OP_NEG:
-        return -a, -a_dot
-    if op == OP_SQRT:
-        value = np.sqrt(a)
-        return value, a_dot / (2.0 * value)
-    if op == OP_POW:
-        c = consts[arg]
-        value = a**c
-        return value, 0.0 if c == 0.0 else c * a ** (c - 1.0) * a_dot
-    if op == OP_TAN:
-        cosine = np.cos(a)
-        return np.tan(a), a_dot / (cosine * cosine)
-    if op == OP_EXP:
-        value = np.exp(a)
-        return value, value * a_dot
-    if op == OP_LOG:
-        return np.log(a), a_dot / a
-    if op == OP_TANH:
-        value = np.tanh(a)
-        return value, (1.0 - value * value) * a_dot
-    if op == OP_ABS:
-        return abs(a), np.sign(a) * a_dot
-    return np.nan, np.nan  # unreachable: pack_signals validates every opcode
-
-
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _binary_rows(op, stack, va, da, vb, db, a_known, b_known, a, a_dot, b, b_dot, lo, hi) -> None:
-    """``_binary`` over lanes ``lo .. hi-1``; ``op`` is a constant at every call site, so that
-    the branches on it fold away and the loop vectorises."""
-    if b_known:
-        for k in range(uint64(lo), uint64(hi)):
-            stack[va + k], stack[da + k] = _binary(op, stack[va + k], stack[da + k], b, b_dot)
-    elif a_known:
-        for k in range(uint64(lo), uint64(hi)):
-            stack[va + k], stack[da + k] = _binary(op, a, a_dot, stack[vb + k], stack[db + k])
-    else:
-        for k in range(uint64(lo), uint64(hi)):
-            stack[va + k], stack[da + k] = _binary(op, stack[va + k], stack[da + k], stack[vb + k], stack[db + k])
-
-
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _unary_rows(op, arg, consts, stack, va, da, lo, hi) -> None:
-    """``_unary`` over lanes ``lo .. hi-1`` (``op`` constant at the vectorised call sites)."""
-    for k in range(uint64(lo), uint64(hi)):
-        stack[va + k], stack[da + k] = _unary(op, arg, stack[va + k], stack[da + k], consts)
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _signal_lanes(
-    ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, known, out, row_value, row_rate, width
-) -> None:
-    """Program ``index`` of the signal bank at each lane's time ``t[k]``, with its exact derivative
-    (dual numbers, as :func:`leaderfollower.signals.expressions.eval_signal`), into rows
-    ``row_value`` and ``row_rate`` of ``out``. ``stack`` is a flat (2 * depth, width) workspace,
-    and the rows of ``out`` are ``width`` long too: LANES for one evaluation of the lanes, more for
-    several stages' times at once (:func:`_reference_table`).
-
-    Values that are the same in every lane (constants, and what is computed from constants alone)
-    stay scalars in ``known`` (flag, value, rate per stack level): no loop pushes them, and an
-    operation with one of them reads one row, not two. The arithmetic is eval_signal's throughout.
-    """
-    sp = 0
-    for q in range(start[index], start[index + 1]):
-        op = ops[q, 0]
-        arg = ops[q, 1]
-        if op == OP_CONST:
-            known[3 * sp], known[3 * sp + 1], known[3 * sp + 2] = 1.0, consts[arg], 0.0
-            sp += 1
-        elif op == OP_TIME or op == OP_SPLINE:
-            known[3 * sp] = 0.0
-            v0, d0 = _wide(2 * sp, width), _wide(2 * sp + 1, width)
-            sp += 1
-            if op == OP_TIME:
-                for k in range(uint64(lo), uint64(hi)):
-                    stack[v0 + k] = t[k]
-                    stack[d0 + k] = 1.0
-            else:
-                last = breaks.shape[0] - 2
-                for k in range(uint64(lo), uint64(hi)):
-                    j = np.searchsorted(breaks, t[k], side="right") - 1
-                    j = 0 if j < 0 else (last if j > last else j)
-                    dx = t[k] - breaks[j]
-                    c0, c1, c2, c3 = coeffs[0, j, arg], coeffs[1, j, arg], coeffs[2, j, arg], coeffs[3, j, arg]
-                    stack[v0 + k] = ((c0 * dx + c1) * dx + c2) * dx + c3
-                    stack[d0 + k] = (3.0 * c0 * dx + 2.0 * c1) * dx + c2
-        elif op <= OP_DIV:
-            sp -= 1
-            va, da = _wide(2 * sp - 2, width), _wide(2 * sp - 1, width)
-            vb, db = _wide(2 * sp, width), _wide(2 * sp + 1, width)
-            a_known, b_known = known[3 * sp - 3] != 0.0, known[3 * sp] != 0.0
-            a, a_dot, b, b_dot = known[3 * sp - 2], known[3 * sp - 1], known[3 * sp + 1], known[3 * sp + 2]
-            if a_known and b_known:
-                known[3 * sp - 2], known[3 * sp - 1] = _binary(op, a, a_dot, b, b_dot)
-            else:
-                known[3 * sp - 3] = 0.0
-                if op == OP_ADD:
-                    _binary_rows(OP_ADD, stack, va, da, vb, db, a_known, b_known, a, a_dot, b, b_dot, lo, hi)
-                elif op == OP_SUB:
-                    _binary_rows(OP_SUB, stack, va, da, vb, db, a_known, b_known, a, a_dot, b, b_dot, lo, hi)
-                elif op == OP_MUL:
-                    _binary_rows(OP_MUL, stack, va, da, vb, db, a_known, b_known, a, a_dot, b, b_dot, lo, hi)
-                else:
-                    _binary_rows(OP_DIV, stack, va, da, vb, db, a_known, b_known, a, a_dot, b, b_dot, lo, hi)
-        else:
-            va, da = _wide(2 * sp - 2, width), _wide(2 * sp - 1, width)
-            if known[3 * sp - 3] != 0.0:
-                known[3 * sp - 2], known[3 * sp - 1] = _unary(op, arg, known[3 * sp - 2], known[3 * sp - 1], consts)
-            elif op == OP_SIN:  # vectorised
-                _unary_rows(OP_SIN, arg, consts, stack, va, da, lo, hi)
-            elif op == OP_COS:
-                _unary_rows(OP_COS, arg, consts, stack, va, da, lo, hi)
-            elif op == OP_NEG:
-                _unary_rows(OP_NEG, arg, consts, stack, va, da, lo, hi)
-            elif op == OP_SQRT:
-                _unary_rows(OP_SQRT, arg, consts, stack, va, da, lo, hi)
-            else:  # the rarer functions: libm, one lane at a time
-                _unary_rows(op, arg, consts, stack, va, da, lo, hi)
-    o_value, o_rate = _wide(row_value, width), _wide(row_rate, width)
-    if known[0] != 0.0:
-        for k in range(uint64(lo), uint64(hi)):
-            out[o_value + k] = known[1]
-            out[o_rate + k] = known[2]
-    else:
-        for k in range(uint64(lo), uint64(hi)):
-            out[o_value + k] = stack[k]
-            out[o_rate + k] = stack[width + k]
 
 
 class RobotArrays(NamedTuple):
@@ -697,6 +529,7 @@ def _errors_lanes(fleet: FleetArrays, y, sig, lo: int, hi: int) -> None:
 # 2 p + 1 of a reference table (_reference_table).
 _PROGRAMS = ((SIGNAL_V, SIG_V, SIG_AV), (SIGNAL_OMEGA, SIG_W, SIG_AW), (SIGNAL_P, SIG_P, SIG_P + 1))
 REFERENCE_ROWS = 2 * len(_PROGRAMS)  # a value and a rate per program
+assert tuple(program for program, _, _ in _PROGRAMS) == REFERENCE_PROGRAMS  # reference_columns' rows
 
 TABLE_STAGES = N_STAGES
 """Evaluations whose reference signals one interpreter pass computes: stages 1 .. 11 of an attempt
@@ -716,7 +549,7 @@ def lanes_rhs(fleet: FleetArrays, t, y, y_row: int, dy, dy_row: int, sig, scr, s
     ops, consts, start, breaks, coeffs = fleet.ops, fleet.consts, fleet.start, fleet.breaks, fleet.coeffs
     ref = fleet.parents.size * SIG_ROWS
     for index, value, rate in _PROGRAMS:
-        _signal_lanes(
+        eval_signal_columns(
             ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, known, sig, ref + value, ref + rate,
             uint64(LANES),
         )  # fmt: skip
@@ -727,16 +560,9 @@ def lanes_rhs(fleet: FleetArrays, t, y, y_row: int, dy, dy_row: int, sig, scr, s
 def _reference_table(fleet: FleetArrays, t, columns: int, stack, known, table) -> None:
     """The reference's signals at the times ``t[:columns]`` (several evaluations of every lane,
     LANES columns each) into ``table`` (REFERENCE_ROWS rows of TABLE_WIDTH), for
-    :func:`_given_rhs`: one pass of the signal interpreter for all of an attempt's stages. The
-    interpreter's cost per operation, about two thirds of the signals' time with 16 columns, is
-    then paid once for all of them. The same operations on the same times: the same bits."""
-    ops, consts, start, breaks, coeffs = fleet.ops, fleet.consts, fleet.start, fleet.breaks, fleet.coeffs
-    for p in range(len(_PROGRAMS)):
-        index = _PROGRAMS[p][0]
-        _signal_lanes(
-            ops, consts, start, index, t, 0, columns, breaks, coeffs, stack, known, table, 2 * p, 2 * p + 1,
-            uint64(TABLE_WIDTH),
-        )  # fmt: skip
+    :func:`_given_rhs`: one pass of the signal interpreter for all of an attempt's stages
+    (:func:`leaderfollower.core.closedloop.reference_columns`)."""
+    reference_columns(fleet, t, columns, uint64(TABLE_WIDTH), stack, known, table)
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
