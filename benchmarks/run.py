@@ -339,6 +339,10 @@ def summary_cost() -> None:
     )
 
 
+ENSEMBLE_CASES = (("kinematic", 30.0), ("dynamic", 30.0), ("dynamic", 100.0), ("adaptive", 30.0))
+"""Controllers and horizons of sections 8 and 9: the cases of issue 12's targets."""
+
+
 def ensemble_throughput(runs: int) -> None:
     """8. The ensemble engine against dop853.integrate on the same runs, both over all cores."""
     from leaderfollower.engine import ensemble
@@ -349,7 +353,7 @@ def ensemble_throughput(runs: int) -> None:
         f"{cores} threads, robot-s per wall second (best of {ENSEMBLE_PASSES[0]} to {ENSEMBLE_PASSES[1]} "
         f"interleaved passes, {ENSEMBLE_BUDGET:.0f} s per case), ratios to dop853.integrate on the same runs"
     )
-    for controller, duration in (("kinematic", 30.0), ("dynamic", 30.0), ("dynamic", 100.0), ("adaptive", 30.0)):
+    for controller, duration in ENSEMBLE_CASES:
         _ensemble_case(controller, duration, runs, cores)
 
 
@@ -514,7 +518,7 @@ def against_baseline(runs: int) -> None:
     if baseline is None:
         print(f"   not measured: commit {ISSUE_12_BASELINE} is not in this clone's history (a shallow clone?)")
         return
-    for controller, duration in (("kinematic", 30.0), ("dynamic", 30.0), ("dynamic", 100.0), ("adaptive", 30.0)):
+    for controller, duration in ENSEMBLE_CASES:
         processes = {
             "baseline": _StudyProcess(baseline, controller, duration, runs, cores),
             "now": _StudyProcess(REPOSITORY / "src", controller, duration, runs, cores),
