@@ -11,9 +11,9 @@ from conftest import compiled, p_by_hand, pe_by_hand, plain_fleet, random_tree_s
 from plain_model import plain_signals, plain_vector_field
 
 from leaderfollower import simulate
-from leaderfollower.core.closedloop import ETA_STAR, ETA_TILDE, TAU, U
+from leaderfollower.core.closedloop import ETA_STAR, ETA_TILDE, SIGNAL_COLUMNS, TAU, U, fleet_rhs
 from leaderfollower.core.physical import PhysicalParameters, model_parameters, velocity_map
-from leaderfollower.engine.fleet import initial_state, state_layout
+from leaderfollower.engine.fleet import fleet_arrays, initial_state, state_layout
 from leaderfollower.errors import ScenarioError
 from leaderfollower.robot.controller import FormationController, LeaderMessage, RobotState
 from leaderfollower.scenario.toml import scenario_from_dict
@@ -230,3 +230,23 @@ def test_defaults_physical_and_a_robots_own_params():
     assert b.physical is None and b.params.m1 == 1.0
     assert c.physical.platform_mass == 10.0 and c.physical.half_axle == 0.5
     assert c.params == type(c.params)(*model_parameters(c.physical.as_parameters()))
+
+
+@pytest.mark.parametrize("controller", ["dynamic", "adaptive"])
+def test_body_coordinates_skip_the_identity_maps_and_give_the_same_numbers(controller):
+    """In the paper's reading (T = I for every robot) the vector field skips the velocity maps;
+    the general path through them, with the same identity matrices, gives the same rates and
+    signals exactly (equal element by element). A wheel-coordinate fleet takes the maps."""
+    scenario = random_tree_scenario(controller, seed=4)
+    fleet = fleet_arrays(scenario)
+    assert fleet.body_coordinates
+    assert not fleet_arrays(wheel_scenario(controller)).body_coordinates
+    through_maps = fleet._replace(body_coordinates=False)
+    n_robots = fleet.parents.size
+    for t, y in random_states(scenario, np.random.default_rng(11), 20):
+        dy, signals = np.empty(y.size), np.empty((n_robots, SIGNAL_COLUMNS))
+        fleet_rhs(t, y, fleet, dy, signals)
+        dy_maps, signals_maps = np.empty(y.size), np.empty((n_robots, SIGNAL_COLUMNS))
+        fleet_rhs(t, y, through_maps, dy_maps, signals_maps)
+        np.testing.assert_array_equal(dy, dy_maps)
+        np.testing.assert_array_equal(signals, signals_maps)

@@ -66,6 +66,7 @@ class FleetArrays(NamedTuple):
     b_inverse: np.ndarray  # (N, 2, 2)
     velocity_map: np.ndarray  # (N, 2, 2) T: generalised velocity q to η = (v, ω); identity in body coordinates
     velocity_map_inverse: np.ndarray  # (N, 2, 2) T⁻¹: η to q (the wheel speeds in wheel coordinates)
+    body_coordinates: bool  # T = I for every robot: q = η, and the vector field skips the maps
     f_threshold: float
     rho_mode: int  # RHO_LEADER (the paper), RHO_FORWARDED or RHO_MINIMUM (core.layout)
     ops: np.ndarray  # signal programs: v_r, ω_r, p (see reference.py)
@@ -162,11 +163,15 @@ def fleet_rhs_given(
             dy[base + RHO_KINEMATIC] = rho_dot
         else:
             # (22)-(24) and (2) act on the generalised velocity q = T⁻¹ η: η itself in the paper's
-            # reading (T = I, exact), the wheel speeds in wheel coordinates (core.physical).
+            # reading (T = I: the maps would multiply by 1 and add 0, the same numbers; skipped,
+            # about 8 % of an attempt), the wheel speeds in wheel coordinates (core.physical).
             to_q = fleet.velocity_map_inverse[i]
-            qs1, qs2 = model.map_pair(to_q, v_s, w_s)
-            qds1, qds2 = model.map_pair(to_q, vd_s, wd_s)
-            qt1, qt2 = model.map_pair(to_q, v_t, w_t)
+            if fleet.body_coordinates:
+                qs1, qs2, qds1, qds2, qt1, qt2 = v_s, w_s, vd_s, wd_s, v_t, w_t
+            else:
+                qs1, qs2 = model.map_pair(to_q, v_s, w_s)
+                qds1, qds2 = model.map_pair(to_q, vd_s, wd_s)
+                qt1, qt2 = model.map_pair(to_q, v_t, w_t)
             if controller == ADAPTIVE:
                 h = base + THETA_HAT
                 u1, u2, dm1, dm2, dc = control.adaptive_control(
@@ -175,7 +180,10 @@ def fleet_rhs_given(
                 dy[h], dy[h + 1], dy[h + 2] = dm1, dm2, dc
             else:
                 u1, u2 = control.known_parameter_control(m1, m2, c, w, qs1, qs2, qds1, qds2, qt1, qt2, kd)
-            a_v, a_w = model.acceleration(m1, m2, c, v, w, u1, u2, fleet.velocity_map[i], to_q)
+            if fleet.body_coordinates:
+                a_v, a_w = model.generalised_acceleration(m1, m2, c, w, v, w, u1, u2)
+            else:
+                a_v, a_w = model.acceleration(m1, m2, c, v, w, u1, u2, fleet.velocity_map[i], to_q)
             dy[base + V], dy[base + OMEGA], dy[base + RHO] = a_v, a_w, rho_dot
         tau1, tau2 = model.wheel_torques(fleet.b_inverse[i], u1, u2)
 

@@ -1662,7 +1662,7 @@ class RunQueue:
         settle_tolerance: float = SETTLE_TOLERANCE,
         keep_states: bool = False,
     ) -> None:
-        if not np.array_equal(fleet.velocity_map, np.tile(np.eye(2), (fleet.parents.size, 1, 1))):
+        if not fleet.body_coordinates:
             raise ValueError("the ensemble engine integrates the paper's body coordinates only (velocity_map = I)")
         self.fleet = fleet
         self.times = np.ascontiguousarray(times, dtype=float)

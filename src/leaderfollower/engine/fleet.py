@@ -45,6 +45,7 @@ def fleet_arrays(scenario: Scenario) -> FleetArrays:
         b_inverse=np.array([np.linalg.inv(np.array(robot.B)) for robot in robots], dtype=float),
         velocity_map=maps,
         velocity_map_inverse=np.linalg.inv(maps),
+        body_coordinates=bool(np.array_equal(maps, np.tile(np.eye(2), (len(robots), 1, 1)))),
         f_threshold=float(scenario.excitation.F_threshold),
         rho_mode=RHO_MODE_CODES[scenario.excitation.rho_mode],
         ops=bank.ops,
