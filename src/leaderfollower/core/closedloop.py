@@ -164,7 +164,7 @@ def fleet_rhs_given(
         else:
             # (22)-(24) and (2) act on the generalised velocity q = T⁻¹ η: η itself in the paper's
             # reading (T = I: the maps would multiply by 1 and add 0, the same numbers; skipped,
-            # about 8 % of an attempt), the wheel speeds in wheel coordinates (core.physical).
+            # about 4 % of an attempt), the wheel speeds in wheel coordinates (core.physical).
             to_q = fleet.velocity_map_inverse[i]
             if fleet.body_coordinates:
                 qs1, qs2, qds1, qds2, qt1, qt2 = v_s, w_s, vd_s, wd_s, v_t, w_t
