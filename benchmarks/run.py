@@ -53,6 +53,7 @@ from leaderfollower.studies.montecarlo import montecarlo
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from plain_model import PlainFleet, plain_vector_field  # noqa: E402
+from study_timer import ATOL, RTOL, study_scenario  # noqa: E402
 
 REPEATS = 5
 THROUGHPUT_REPEATS = 3
@@ -370,9 +371,8 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
     from leaderfollower.engine.fleet import state_layout
     from leaderfollower.studies.montecarlo import initial_conditions
 
-    scenario = paper(f"paper-pe-{'adaptive' if controller == 'adaptive' else 'dynamic'}", 1e-6, 1e-8)
-    spec = MonteCarlo(runs=runs, seed=1, position_spread=3.0, heading_spread=3.14)
-    scenario = dataclasses.replace(scenario, controller=controller, duration=duration, montecarlo=spec)
+    scenario = study_scenario(controller, duration, runs)  # the study benchmark 9 times too
+    spec = scenario.montecarlo
     fleet, layout, times, solver = (
         fleet_arrays(scenario),
         state_layout(scenario),
@@ -503,7 +503,6 @@ class _StudyProcess:
 # Issue 12's targets, robot-seconds per wall second on its machine; the adaptive one as a ratio.
 ISSUE_12_TARGETS = {("kinematic", 30.0): 1e6, ("dynamic", 30.0): 1.5e5, ("dynamic", 100.0): 1.5e5}
 ISSUE_12_ADAPTIVE_RATIO = 3.0
-RTOL, ATOL = 1e-6, 1e-8  # the studies' solver tolerances
 
 
 def against_baseline(runs: int) -> None:

@@ -21,11 +21,14 @@ from leaderfollower.scenario.bundled import bundled_scenario
 from leaderfollower.scenario.types import MonteCarlo
 from leaderfollower.studies.montecarlo import montecarlo
 
+RTOL, ATOL = 1e-6, 1e-8
+"""The solver tolerances of benchmarks 8 and 9's studies."""
+
 
 def study_scenario(controller: str, duration: float, runs: int) -> lf.Scenario:
     """Benchmark 8's study: the paper's PE scenario with ``controller``, ``duration`` and ``runs``."""
     scenario = lf.load_scenario(bundled_scenario(f"paper-pe-{'adaptive' if controller == 'adaptive' else 'dynamic'}"))
-    solver = dataclasses.replace(scenario.solver, rtol=1e-6, atol=1e-8)
+    solver = dataclasses.replace(scenario.solver, rtol=RTOL, atol=ATOL)
     spec = MonteCarlo(runs=runs, seed=1, position_spread=3.0, heading_spread=3.14)
     return dataclasses.replace(scenario, solver=solver, controller=controller, duration=duration, montecarlo=spec)
 
