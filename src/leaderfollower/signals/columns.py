@@ -4,7 +4,8 @@ The ensemble engine evaluates the reference's programs for all of its lanes, and
 all the stages of a DOP853 attempt, in one pass: each operation of a program is one loop over
 the times (which LLVM vectorises), so the interpreter's dispatch is paid once per operation, not
 once per time. Every value and rate is :func:`leaderfollower.signals.expressions.eval_signal`'s
-to the last bit (the same operations in the same order; the same ``sincos``).
+to the last bit: both evaluators apply the same functions of dual numbers
+(:func:`~leaderfollower.signals.expressions.dual_binary`, ``dual_unary``, ``spline_at``).
 """
 
 from __future__ import annotations
@@ -13,25 +14,21 @@ import numpy as np
 from numba import njit, uint64
 
 from leaderfollower.signals.expressions import (
-    OP_ABS,
     OP_ADD,
     OP_CONST,
     OP_COS,
     OP_DIV,
-    OP_EXP,
-    OP_LOG,
     OP_MUL,
     OP_NEG,
-    OP_POW,
     OP_SIN,
     OP_SPLINE,
     OP_SQRT,
     OP_SUB,
-    OP_TAN,
-    OP_TANH,
     OP_TIME,
+    dual_binary,
+    dual_unary,
+    spline_at,
 )
-from leaderfollower.signals.trig import sincos
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -41,72 +38,25 @@ def _wide(r: int, width: np.uint64) -> np.uint64:
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _binary(op: int, a: float, a_dot: float, b: float, b_dot: float) -> tuple[float, float]:
-    """A binary operation on dual numbers, as :func:`leaderfollower.signals.expressions.eval_signal`
-    forms it (value, rate)."""
-    if op == OP_ADD:
-        return a + b, a_dot + b_dot
-    if op == OP_SUB:
-        return a - b, a_dot - b_dot
-    if op == OP_MUL:
-        return a * b, a_dot * b + a * b_dot
-    return a / b, (a_dot * b - a * b_dot) / (b * b)
-
-
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _unary(op: int, arg: float, a: float, a_dot: float, consts) -> tuple[float, float]:
-    """A function of one dual number, as eval_signal forms it (value, rate)."""
-    if op == OP_SIN:
-        s, c = sincos(a)
-        return s, c * a_dot
-    if op == OP_COS:
-        s, c = sincos(a)
-        return c, -s * a_dot
-    if op == OP_NEG:
-        return -a, -a_dot
-    if op == OP_SQRT:
-        value = np.sqrt(a)
-        return value, a_dot / (2.0 * value)
-    if op == OP_POW:
-        c = consts[arg]
-        value = a**c
-        return value, 0.0 if c == 0.0 else c * a ** (c - 1.0) * a_dot
-    if op == OP_TAN:
-        cosine = np.cos(a)
-        return np.tan(a), a_dot / (cosine * cosine)
-    if op == OP_EXP:
-        value = np.exp(a)
-        return value, value * a_dot
-    if op == OP_LOG:
-        return np.log(a), a_dot / a
-    if op == OP_TANH:
-        value = np.tanh(a)
-        return value, (1.0 - value * value) * a_dot
-    if op == OP_ABS:
-        return abs(a), np.sign(a) * a_dot
-    return np.nan, np.nan  # unreachable: pack_signals validates every opcode
-
-
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _binary_rows(op, stack, va, da, vb, db, a_known, b_known, a, a_dot, b, b_dot, lo, hi) -> None:
-    """``_binary`` over lanes ``lo .. hi-1``; ``op`` is a constant at every call site, so that
+    """:func:`dual_binary` over lanes ``lo .. hi-1``; ``op`` is a constant at every call site, so that
     the branches on it fold away and the loop vectorises."""
     if b_known:
         for k in range(uint64(lo), uint64(hi)):
-            stack[va + k], stack[da + k] = _binary(op, stack[va + k], stack[da + k], b, b_dot)
+            stack[va + k], stack[da + k] = dual_binary(op, stack[va + k], stack[da + k], b, b_dot)
     elif a_known:
         for k in range(uint64(lo), uint64(hi)):
-            stack[va + k], stack[da + k] = _binary(op, a, a_dot, stack[vb + k], stack[db + k])
+            stack[va + k], stack[da + k] = dual_binary(op, a, a_dot, stack[vb + k], stack[db + k])
     else:
         for k in range(uint64(lo), uint64(hi)):
-            stack[va + k], stack[da + k] = _binary(op, stack[va + k], stack[da + k], stack[vb + k], stack[db + k])
+            stack[va + k], stack[da + k] = dual_binary(op, stack[va + k], stack[da + k], stack[vb + k], stack[db + k])
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _unary_rows(op, arg, consts, stack, va, da, lo, hi) -> None:
-    """``_unary`` over lanes ``lo .. hi-1`` (``op`` constant at the vectorised call sites)."""
+    """:func:`dual_unary` over lanes ``lo .. hi-1`` (``op`` constant at the vectorised call sites)."""
     for k in range(uint64(lo), uint64(hi)):
-        stack[va + k], stack[da + k] = _unary(op, arg, stack[va + k], stack[da + k], consts)
+        stack[va + k], stack[da + k] = dual_unary(op, arg, stack[va + k], stack[da + k], consts)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -139,14 +89,8 @@ def eval_signal_columns(
                     stack[v0 + k] = t[k]
                     stack[d0 + k] = 1.0
             else:
-                last = breaks.shape[0] - 2
                 for k in range(uint64(lo), uint64(hi)):
-                    j = np.searchsorted(breaks, t[k], side="right") - 1
-                    j = 0 if j < 0 else (last if j > last else j)
-                    dx = t[k] - breaks[j]
-                    c0, c1, c2, c3 = coeffs[0, j, arg], coeffs[1, j, arg], coeffs[2, j, arg], coeffs[3, j, arg]
-                    stack[v0 + k] = ((c0 * dx + c1) * dx + c2) * dx + c3
-                    stack[d0 + k] = (3.0 * c0 * dx + 2.0 * c1) * dx + c2
+                    stack[v0 + k], stack[d0 + k] = spline_at(breaks, coeffs, arg, t[k])
         elif op <= OP_DIV:
             sp -= 1
             va, da = _wide(2 * sp - 2, width), _wide(2 * sp - 1, width)
@@ -154,7 +98,7 @@ def eval_signal_columns(
             a_known, b_known = known[3 * sp - 3] != 0.0, known[3 * sp] != 0.0
             a, a_dot, b, b_dot = known[3 * sp - 2], known[3 * sp - 1], known[3 * sp + 1], known[3 * sp + 2]
             if a_known and b_known:
-                known[3 * sp - 2], known[3 * sp - 1] = _binary(op, a, a_dot, b, b_dot)
+                known[3 * sp - 2], known[3 * sp - 1] = dual_binary(op, a, a_dot, b, b_dot)
             else:
                 known[3 * sp - 3] = 0.0
                 if op == OP_ADD:
@@ -168,7 +112,7 @@ def eval_signal_columns(
         else:
             va, da = _wide(2 * sp - 2, width), _wide(2 * sp - 1, width)
             if known[3 * sp - 3] != 0.0:
-                known[3 * sp - 2], known[3 * sp - 1] = _unary(op, arg, known[3 * sp - 2], known[3 * sp - 1], consts)
+                known[3 * sp - 2], known[3 * sp - 1] = dual_unary(op, arg, known[3 * sp - 2], known[3 * sp - 1], consts)
             elif op == OP_SIN:  # vectorised
                 _unary_rows(OP_SIN, arg, consts, stack, va, da, lo, hi)
             elif op == OP_COS:

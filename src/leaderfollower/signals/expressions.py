@@ -485,6 +485,66 @@ def pack_signals(
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def dual_binary(op: int, a: float, a_dot: float, b: float, b_dot: float) -> tuple[float, float]:
+    """A binary operation (OP_ADD ... OP_DIV) on the dual numbers ``(a, ȧ)`` and ``(b, ḃ)``:
+    (value, rate). The one arithmetic of :func:`eval_signal` and of the signal columns
+    (:mod:`leaderfollower.signals.columns`), which both engines' steps depend on to the bit."""
+    if op == OP_ADD:
+        return a + b, a_dot + b_dot
+    if op == OP_SUB:
+        return a - b, a_dot - b_dot
+    if op == OP_MUL:
+        return a * b, a_dot * b + a * b_dot
+    return a / b, (a_dot * b - a * b_dot) / (b * b)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def dual_unary(op: int, arg: int, a: float, a_dot: float, consts) -> tuple[float, float]:
+    """A function of the dual number ``(a, ȧ)`` (``arg`` indexes ``consts`` for OP_POW's
+    exponent): (value, rate), as :func:`dual_binary` shared by both evaluators."""
+    if op == OP_SIN:
+        s, c = sincos(a)
+        return s, c * a_dot
+    if op == OP_COS:
+        s, c = sincos(a)
+        return c, -s * a_dot
+    if op == OP_NEG:
+        return -a, -a_dot
+    if op == OP_SQRT:
+        value = np.sqrt(a)
+        return value, a_dot / (2.0 * value)
+    if op == OP_POW:
+        c = consts[arg]
+        value = a**c
+        return value, 0.0 if c == 0.0 else c * a ** (c - 1.0) * a_dot
+    if op == OP_TAN:
+        cosine = np.cos(a)
+        return np.tan(a), a_dot / (cosine * cosine)
+    if op == OP_EXP:
+        value = np.exp(a)
+        return value, value * a_dot
+    if op == OP_LOG:
+        return np.log(a), a_dot / a
+    if op == OP_TANH:
+        value = np.tanh(a)
+        return value, (1.0 - value * value) * a_dot
+    if op == OP_ABS:
+        return abs(a), np.sign(a) * a_dot
+    return np.nan, np.nan  # unreachable: pack_signals validates every opcode; no raise keeps callers refcount-free
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def spline_at(breaks, coeffs, column: int, t: float) -> tuple[float, float]:
+    """Column ``column`` of a cubic-spline table at ``t`` (clamped to its end pieces): (value, rate)."""
+    j = np.searchsorted(breaks, t, side="right") - 1
+    last = breaks.shape[0] - 2
+    j = 0 if j < 0 else (last if j > last else j)
+    dx = t - breaks[j]
+    c0, c1, c2, c3 = coeffs[0, j, column], coeffs[1, j, column], coeffs[2, j, column], coeffs[3, j, column]
+    return ((c0 * dx + c1) * dx + c2) * dx + c3, (3.0 * c0 * dx + 2.0 * c1) * dx + c2
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def eval_signal(ops, consts, start, index, t, breaks, coeffs, stack):
     """(value, d value/dt) of program ``index`` of a bank at time ``t``.
 
@@ -510,83 +570,15 @@ def eval_signal(ops, consts, start, index, t, breaks, coeffs, stack):
             stack[sp, 1] = 1.0
             sp += 1
         elif op == OP_SPLINE:
-            j = np.searchsorted(breaks, t, side="right") - 1
-            last = breaks.shape[0] - 2
-            if j < 0:
-                j = 0
-            elif j > last:
-                j = last
-            dx = t - breaks[j]
-            c0 = coeffs[0, j, arg]
-            c1 = coeffs[1, j, arg]
-            c2 = coeffs[2, j, arg]
-            c3 = coeffs[3, j, arg]
-            stack[sp, 0] = ((c0 * dx + c1) * dx + c2) * dx + c3
-            stack[sp, 1] = (3.0 * c0 * dx + 2.0 * c1) * dx + c2
+            stack[sp, 0], stack[sp, 1] = spline_at(breaks, coeffs, arg, t)
             sp += 1
         elif op <= OP_DIV:
             sp -= 1
-            b = stack[sp, 0]
-            db = stack[sp, 1]
-            a = stack[sp - 1, 0]
-            da = stack[sp - 1, 1]
-            if op == OP_ADD:
-                stack[sp - 1, 0] = a + b
-                stack[sp - 1, 1] = da + db
-            elif op == OP_SUB:
-                stack[sp - 1, 0] = a - b
-                stack[sp - 1, 1] = da - db
-            elif op == OP_MUL:
-                stack[sp - 1, 0] = a * b
-                stack[sp - 1, 1] = da * b + a * db
-            else:
-                stack[sp - 1, 0] = a / b
-                stack[sp - 1, 1] = (da * b - a * db) / (b * b)
+            stack[sp - 1, 0], stack[sp - 1, 1] = dual_binary(
+                op, stack[sp - 1, 0], stack[sp - 1, 1], stack[sp, 0], stack[sp, 1]
+            )
         else:
-            a = stack[sp - 1, 0]
-            da = stack[sp - 1, 1]
-            if op == OP_POW:
-                c = consts[arg]
-                value = a**c
-                if c == 0.0:
-                    deriv = 0.0
-                else:
-                    deriv = c * a ** (c - 1.0) * da
-            elif op == OP_NEG:
-                value = -a
-                deriv = -da
-            elif op == OP_SIN:
-                sin_a, cos_a = sincos(a)
-                value = sin_a
-                deriv = cos_a * da
-            elif op == OP_COS:
-                sin_a, cos_a = sincos(a)
-                value = cos_a
-                deriv = -sin_a * da
-            elif op == OP_TAN:
-                value = np.tan(a)
-                ca = np.cos(a)
-                deriv = da / (ca * ca)
-            elif op == OP_EXP:
-                value = np.exp(a)
-                deriv = value * da
-            elif op == OP_LOG:
-                value = np.log(a)
-                deriv = da / a
-            elif op == OP_SQRT:
-                value = np.sqrt(a)
-                deriv = da / (2.0 * value)
-            elif op == OP_TANH:
-                value = np.tanh(a)
-                deriv = (1.0 - value * value) * da
-            elif op == OP_ABS:
-                value = abs(a)
-                deriv = np.sign(a) * da
-            else:  # unreachable: pack_signals validates every opcode; no raise keeps callers refcount-free
-                value = np.nan
-                deriv = np.nan
-            stack[sp - 1, 0] = value
-            stack[sp - 1, 1] = deriv
+            stack[sp - 1, 0], stack[sp - 1, 1] = dual_unary(op, arg, stack[sp - 1, 0], stack[sp - 1, 1], consts)
     return stack[0, 0], stack[0, 1]
 
 
