@@ -87,7 +87,6 @@ from leaderfollower.engine.dop853 import (
 from leaderfollower.engine.results import SETTLE_TOLERANCE
 from leaderfollower.scenario.types import Solver
 from leaderfollower.signals.columns import eval_signal_columns
-from leaderfollower.signals.reference import SIGNAL_OMEGA, SIGNAL_P, SIGNAL_V
 from leaderfollower.signals.trig import sincos
 
 
@@ -524,12 +523,11 @@ def _errors_lanes(fleet: FleetArrays, y, sig, lo: int, hi: int) -> None:
 # unchanged; the first, uncached compilation takes 118 instead of 105 s.
 
 
-# The reference's signals, in the order of the programs of the signal bank: each program's value
-# and rate go to these rows of the lanes' signal table (the reference's block), and to rows 2 p and
-# 2 p + 1 of a reference table (_reference_table).
-_PROGRAMS = ((SIGNAL_V, SIG_V, SIG_AV), (SIGNAL_OMEGA, SIG_W, SIG_AW), (SIGNAL_P, SIG_P, SIG_P + 1))
+# The reference's signals, in the order of reference_columns' programs (v_r, ω_r, p): each
+# program's value and rate go to these rows of the lanes' signal table (the reference's block),
+# and to rows 2 p and 2 p + 1 of a reference table (_reference_table).
+_PROGRAMS = tuple(zip(REFERENCE_PROGRAMS, (SIG_V, SIG_W, SIG_P), (SIG_AV, SIG_AW, SIG_P + 1), strict=True))
 REFERENCE_ROWS = 2 * len(_PROGRAMS)  # a value and a rate per program
-assert tuple(program for program, _, _ in _PROGRAMS) == REFERENCE_PROGRAMS  # reference_columns' rows
 
 TABLE_STAGES = N_STAGES
 """Evaluations whose reference signals one interpreter pass computes: stages 1 .. 11 of an attempt
