@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from leaderfollower import simulate
-from leaderfollower.engine import ensemble
+from leaderfollower.engine import dop853, ensemble
 from leaderfollower.engine.results import SETTLE_TOLERANCE
 from leaderfollower.scenario.bundled import bundled_scenario
 from leaderfollower.scenario.types import MonteCarlo, Output
@@ -319,3 +319,52 @@ def test_ctrl_c_on_the_command_line_writes_the_rows_finished_so_far(tmp_path):
     rows = read_csv(out / "runs.csv")
     assert 3 <= len(rows) < 100000
     assert json.loads((out / "summary.json").read_text())["interrupted"] is True
+
+
+@pytest.fixture(scope="module")
+def adaptive_study(paper):
+    """The paper's adaptive loop over 1 s (most of a run's steps are in its first quarter
+    second), 24 runs from ± 3 m and ± 3 rad: their step counts differ by 100x."""
+    base = paper("paper-pe-adaptive", rtol=1e-6, atol=1e-8)
+    spec = MonteCarlo(runs=24, seed=5, position_spread=3.0, heading_spread=3.0)
+    return dataclasses.replace(base, duration=1.0, output=Output(dt=0.05), montecarlo=spec)
+
+
+def test_the_adaptive_runs_are_ordered_by_their_cost_longest_first(adaptive_study):
+    """The probe's order against each run's attempts, counted by integrating it whole: the
+    costliest run comes first and the first third of the order holds several times the attempts
+    of the last third (a reversed or a random order fails both)."""
+    context = montecarlo_module._RunContext(adaptive_study, adaptive_study.montecarlo)
+    y0s = context.initial_states(range(24))
+    order = context.longest_first(y0s)
+    assert sorted(order.tolist()) == list(range(24))
+    solver, times = adaptive_study.solver, adaptive_study.sample_times
+    attempts = np.empty(24)
+    for r, y0 in enumerate(y0s):
+        states = np.empty((times.size, y0.size))
+        status = dop853.integrate(
+            context.fleet, y0.copy(), 0.0, times[-1], times, solver.rtol, solver.atol,
+            solver.divergence_bound, solver.max_steps, states,
+        )  # fmt: skip
+        attempts[r] = status[5] + status[6]
+    assert attempts.max() > 20 * attempts.min()  # a study where the order matters
+    in_order = attempts[order]
+    assert np.argmax(attempts) in order[:3]
+    assert in_order[:8].sum() > 4 * in_order[-8:].sum()
+
+
+def test_runs_taken_longest_first_give_the_rows_of_runs_taken_in_order(adaptive_study, monkeypatch):
+    """The order in which the lanes take the runs changes no row, on one thread or two: each
+    row is its own run's (the order of this study is not the identity)."""
+    context = montecarlo_module._RunContext(adaptive_study, adaptive_study.montecarlo)
+    assert not np.array_equal(context.longest_first(context.initial_states(range(24))), np.arange(24))
+    assert adaptive_study.controller in montecarlo_module.LONGEST_FIRST
+    longest_first = [montecarlo(adaptive_study, workers=w) for w in (1, 2)]
+    monkeypatch.setattr(montecarlo_module, "LONGEST_FIRST", ())
+    in_order = montecarlo(adaptive_study, workers=2)
+    for study in longest_first:
+        assert len(study.rows) == len(in_order.rows) == 24
+        for a, b in zip(study.rows, in_order.rows, strict=True):
+            assert a.keys() == b.keys()
+            for column in a:
+                np.testing.assert_equal(a[column], b[column], err_msg=column)  # to the last bit

@@ -32,7 +32,7 @@ from tqdm import tqdm
 
 from leaderfollower.core.closedloop import TAU, E, signals_along
 from leaderfollower.core.layout import THETA, X, Y
-from leaderfollower.engine import ensemble
+from leaderfollower.engine import dop853, ensemble
 from leaderfollower.engine.dop853 import FINISHED
 from leaderfollower.engine.fleet import fleet_arrays, initial_state, state_layout
 from leaderfollower.engine.outputs import StreamedFile, atomic_write, deferred_signals
@@ -441,6 +441,25 @@ class _RunContext:
         self.layout.blocks(y0s)[:, :, [X, Y, THETA]] = initial_poses(self.scenario, self.spec, runs)
         return y0s
 
+    def longest_first(self, y0s: np.ndarray) -> np.ndarray:
+        """The order of the runs from ``y0s`` (R, n) by their probed cost, longest first: each is
+        integrated for PROBE_STEPS accepted steps (the compiled engine, the study's solver), and
+        the one that reached the earliest time, its steps the shortest, comes first (ties in run
+        order). The probe decides only the order in which the lanes take the runs, never a
+        run's steps or result: each run is integrated from its own start in the lanes."""
+        scenario, solver = self.scenario, self.scenario.solver
+        times = scenario.sample_times
+        t0, t_end = float(times[0]), float(times[-1])
+        first_sample, sample = times[:1], np.empty((1, y0s.shape[1]))
+        reached = np.empty(len(y0s))
+        for r, y0 in enumerate(y0s):
+            probe = dop853.integrate(
+                self.fleet, y0.copy(), t0, t_end, first_sample, solver.rtol, solver.atol,
+                solver.divergence_bound, PROBE_STEPS, sample,
+            )  # fmt: skip
+            reached[r] = probe[1]
+        return np.argsort(reached, kind="stable")
+
     def ensemble_rows(self, runs: Sequence[int], y0s: np.ndarray, done: ensemble.EnsembleRuns) -> list[dict[str, Any]]:
         """The rows of runs ``runs`` from their initial states ``y0s`` and what the ensemble
         engine gave for them, ``done``."""
@@ -579,6 +598,19 @@ AHEAD_LANES = 4
 """Initial states written ahead of the runs the threads have taken, in lanes' worth per thread."""
 POLL = 0.002
 """Seconds between two looks at a queue (its ended runs, the states to write ahead)."""
+LONGEST_FIRST = ("adaptive",)
+"""Controllers whose runs the ensemble's lanes take in the order of their probed cost, longest
+first (:meth:`_RunContext.longest_first`), not in run order. A study cannot end before its
+slowest run, and the adaptive loop's runs differ by 100x in steps: taken in run order, the slowest
+of the issue's study (run 138 of 200) started late and ended alone, one core idle for about a
+third of the study. Taken longest first, the long runs start at once and the short ones fill the
+lanes at the end. The kinematic and dynamic runs are alike in cost: nothing to gain there."""
+ORDER_BLOCK = 1024
+"""Runs probed and ordered together (longest first): the order matters only near a queue's
+end, and a block's probe (about 50 us a run, adaptive) delays its first run by at most 0.05 s."""
+PROBE_STEPS = 8
+"""Accepted steps of a run's probe: the time they reach ranks the runs' costs (a stiffer start,
+shorter steps, more of them)."""
 COMPILE_NOTICE_AFTER = 5.0
 """Seconds the ensemble engine may take to start before the progress bar says why: loading its
 machine code from Numba's cache takes about a second, compiling it (its first use in an
@@ -634,6 +666,8 @@ def _run_on_queues(
     ``notice`` (the progress bar's) is told when the engine is slow to start: it is compiling."""
     scenario, total = context.scenario, context.spec.runs
     ahead = AHEAD_LANES * ensemble.LANES * workers
+    longest_first = scenario.controller in LONGEST_FIRST
+    block = ORDER_BLOCK if longest_first else ensemble.LANES
     stopped = False
     for first in range(0, total, QUEUE_RUNS):
         count = min(QUEUE_RUNS, total - first)
@@ -642,22 +676,28 @@ def _run_on_queues(
             scenario.output.settle_tolerance,
         )  # fmt: skip
 
-        def keep_ended(queue: ensemble.RunQueue = queue, first: int = first) -> bool:
+        run_of_row = np.empty(count, dtype=np.int64)  # the study's run in each row of the queue
+
+        def keep_ended(queue: ensemble.RunQueue = queue, run_of_row: np.ndarray = run_of_row) -> bool:
             ended = queue.harvest()
             if ended.size == 0:
                 return True
-            runs = [first + int(r) for r in ended]
+            runs = run_of_row[ended].tolist()
             return _record_all(record, context.ensemble_rows(runs, queue.y0s[ended], queue.results(ended)))
 
         with _notice_after(COMPILE_NOTICE_AFTER, COMPILE_NOTICE, notice if first == 0 else None):
             queue.start(workers)  # compiles or loads the kernel first
-        published = 0
+        published = written = 0
         try:
             while True:
                 while not stopped and published < count and published - queue.taken < ahead:
-                    written = min(count, published + ensemble.LANES)
-                    queue.y0s[published:written] = context.initial_states(range(first + published, first + written))
-                    published = written
+                    if published == written:  # the next block's states, in the order the lanes take them
+                        start, written = written, min(count, written + block)
+                        states = context.initial_states(range(first + start, first + written))
+                        order = context.longest_first(states) if longest_first else np.arange(written - start)
+                        queue.y0s[start:written] = states[order]
+                        run_of_row[start:written] = first + start + order
+                    published = min(written, published + ensemble.LANES)
                     queue.publish(published)
                 stopped = not keep_ended() or stopped or bool(received)
                 if stopped:
