@@ -354,17 +354,21 @@ def test_the_adaptive_runs_are_ordered_by_their_cost_longest_first(adaptive_stud
 
 
 def test_runs_taken_longest_first_give_the_rows_of_runs_taken_in_order(adaptive_study, monkeypatch):
-    """The order in which the lanes take the runs changes no row, on one thread or two: each
-    row is its own run's (the order of this study is not the identity)."""
+    """The order in which the lanes take the runs changes no row, on one thread or two or in a
+    sweep's chunk: each row is its own run's (the order of this study is not the identity)."""
     context = montecarlo_module._RunContext(adaptive_study, adaptive_study.montecarlo)
     assert not np.array_equal(context.longest_first(context.initial_states(range(24))), np.arange(24))
     assert adaptive_study.controller in montecarlo_module.LONGEST_FIRST
-    longest_first = [montecarlo(adaptive_study, workers=w) for w in (1, 2)]
+    longest_first = [montecarlo(adaptive_study, workers=w).rows for w in (1, 2)]
+    runs = [5, 3, 11, 0, 17, 23, 8]  # a sweep's chunk (context.rows): the rows in the order asked
+    chunk = context.rows(runs)
     monkeypatch.setattr(montecarlo_module, "LONGEST_FIRST", ())
-    in_order = montecarlo(adaptive_study, workers=2)
-    for study in longest_first:
-        assert len(study.rows) == len(in_order.rows) == 24
-        for a, b in zip(study.rows, in_order.rows, strict=True):
+    in_order = montecarlo(adaptive_study, workers=2).rows
+    assert [row["run"] for row in chunk] == runs
+    for rows in (*longest_first, chunk):
+        expected = [in_order[row["run"]] for row in rows]
+        assert len(rows) in (24, len(runs))
+        for a, b in zip(rows, expected, strict=True):
             assert a.keys() == b.keys()
             for column in a:
                 np.testing.assert_equal(a[column], b[column], err_msg=column)  # to the last bit

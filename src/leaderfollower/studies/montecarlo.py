@@ -431,8 +431,13 @@ class _RunContext:
         y0s = self.initial_states(runs)
         scenario = self.scenario
         tolerance = scenario.output.settle_tolerance
-        done = ensemble.simulate_runs(self.fleet, y0s, scenario.sample_times, scenario.solver, tolerance)
-        return self.ensemble_rows(runs, y0s, done)
+        if scenario.controller not in LONGEST_FIRST:
+            done = ensemble.simulate_runs(self.fleet, y0s, scenario.sample_times, scenario.solver, tolerance)
+            return self.ensemble_rows(runs, y0s, done)
+        order = self.longest_first(y0s)  # the lanes take them longest first; the rows come back in order
+        done = ensemble.simulate_runs(self.fleet, y0s[order], scenario.sample_times, scenario.solver, tolerance)
+        rows = self.ensemble_rows([runs[i] for i in order], y0s[order], done)
+        return [rows[p] for p in np.argsort(order)]
 
     def initial_states(self, runs: Sequence[int]) -> np.ndarray:
         """The initial states of runs ``runs``, shape (len(runs), n): the nominal state with each
