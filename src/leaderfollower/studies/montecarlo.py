@@ -665,7 +665,8 @@ def _run_on_queues(
 ) -> bool:
     """Run the study on the ensemble engine's run queues, ``workers`` threads sharing each
     (:class:`leaderfollower.engine.ensemble.RunQueue`). This thread writes the runs' initial
-    states a few lanes ahead of the threads and turns the runs that end into rows as they end;
+    states a few lanes ahead of the threads (the controllers of LONGEST_FIRST's in blocks of
+    ORDER_BLOCK runs, each block longest first) and turns the runs that end into rows as they end;
     returns whether it stopped early (a signal in ``received``, a KeyboardInterrupt, ``record``
     returning False): then the runs not taken are left, and those under way end and are kept.
     ``notice`` (the progress bar's) is told when the engine is slow to start: it is compiling."""
