@@ -456,10 +456,11 @@ class _RunContext:
         times = scenario.sample_times
         t0, t_end = float(times[0]), float(times[-1])
         first_sample, sample = times[:1], np.empty((1, y0s.shape[1]))
+        fleet = self.fleet._replace(stack=np.empty_like(self.fleet.stack))  # a workspace of its own
         reached = np.empty(len(y0s))
         for r, y0 in enumerate(y0s):
             probe = dop853.integrate(
-                self.fleet, y0.copy(), t0, t_end, first_sample, solver.rtol, solver.atol,
+                fleet, y0.copy(), t0, t_end, first_sample, solver.rtol, solver.atol,
                 solver.divergence_bound, PROBE_STEPS, sample,
             )  # fmt: skip
             reached[r] = probe[1]
@@ -607,9 +608,10 @@ LONGEST_FIRST = ("adaptive",)
 """Controllers whose runs the ensemble's lanes take in the order of their probed cost, longest
 first (:meth:`_RunContext.longest_first`), not in run order. A study cannot end before its
 slowest run, and the adaptive loop's runs differ by 100x in steps: taken in run order, the slowest
-of the issue's study (run 138 of 200) started late and ended alone, one core idle for about a
-third of the study. Taken longest first, the long runs start at once and the short ones fill the
-lanes at the end. The kinematic and dynamic runs are alike in cost: nothing to gain there."""
+of benchmark 9's study (run 138 of 200) started late and ended alone, the other core idle for
+1.8 s of about 4. Taken longest first, the long runs start at once and the short ones fill the
+lanes at the end: about 10 % faster (docs/performance.md). The kinematic and dynamic runs are
+alike in cost, and their studies were slower for the probe: they keep run order."""
 ORDER_BLOCK = 1024
 """Runs probed and ordered together (longest first): the order matters only near a queue's
 end, and a block's probe (about 50 us a run, adaptive) delays its first run by at most 0.05 s."""
