@@ -16,7 +16,8 @@
    fresh process (imports and the compiled cache's loading included).
 7. ``Result.summary()`` of 1000 robots and 10 001 samples, against one pass over ``|e|``.
 8. the ensemble engine (runs side by side in SIMD lanes) against dop853.integrate on the same
-   runs, and the montecarlo study with either engine, all over all cores.
+   runs, taken in the order montecarlo's lanes take them, and the montecarlo study with either
+   engine, all over all cores.
 9. the montecarlo study against the montecarlo of the day the ensemble engine's issue was filed
    (commit ISSUE_12_BASELINE, extracted from this clone's history), on the same runs, each in a
    process of its own, interleaved: the ratios the issue's targets are stated in.
@@ -369,7 +370,7 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
 
     from leaderfollower.engine import dop853, ensemble
     from leaderfollower.engine.fleet import state_layout
-    from leaderfollower.studies.montecarlo import initial_conditions
+    from leaderfollower.studies.montecarlo import LONGEST_FIRST, _RunContext, initial_conditions
 
     scenario = study_scenario(controller, duration, runs)  # the study benchmark 9 times too
     spec = scenario.montecarlo
@@ -383,6 +384,9 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
     for run in range(runs):
         layout.blocks(y0s[run])[:, [0, 1, 2]] = initial_conditions(scenario, spec, run)
     steps = np.zeros((runs, 2), dtype=np.int64)
+    # the engine takes the runs in the order montecarlo's lanes take them (its probe is timed
+    # with montecarlo, not here): longest first for the adaptive loop, else in run order
+    order = _RunContext(scenario, spec).longest_first(y0s) if controller in LONGEST_FIRST else np.arange(runs)
 
     def scalar(run: int) -> None:
         states = np.empty((times.size, y0s.shape[1]))
@@ -409,7 +413,7 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
             list(pool.map(scalar, range(runs)))
             best["integrate"] = min(best["integrate"], time.perf_counter() - start)
             start, stamp = time.perf_counter(), ensemble.time_stamp()
-            lanes = ensemble.simulate_runs(fleet, y0s, times, solver, threads=cores)  # one queue for all
+            lanes = ensemble.simulate_runs(fleet, y0s[order], times, solver, threads=cores)  # one queue for all
             wall, ended = time.perf_counter() - start, ensemble.time_stamp()
             if wall < best["ensemble"] and ensemble.HAS_TIME_STAMPS:  # else the stamps are 0
                 retired = np.sort(lanes.retired_at)
@@ -419,7 +423,7 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
                 start = time.perf_counter()
                 montecarlo(scenario, workers=cores, engine=engine)
                 best[f"montecarlo {engine}"] = min(best[f"montecarlo {engine}"], time.perf_counter() - start)
-    same = np.mean((lanes.accepted == steps[:, 0]) & (lanes.rejected == steps[:, 1]))
+    same = np.mean((lanes.accepted == steps[order, 0]) & (lanes.rejected == steps[order, 1]))
     rate = {name: runs * len(scenario.robots) * duration / wall for name, wall in best.items()}
     base = rate["integrate"]
     print(
