@@ -370,7 +370,7 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
 
     from leaderfollower.engine import dop853, ensemble
     from leaderfollower.engine.fleet import state_layout
-    from leaderfollower.studies.montecarlo import LONGEST_FIRST, _RunContext, initial_conditions
+    from leaderfollower.studies.montecarlo import _RunContext, initial_conditions
 
     scenario = study_scenario(controller, duration, runs)  # the study benchmark 9 times too
     spec = scenario.montecarlo
@@ -386,7 +386,7 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
     steps = np.zeros((runs, 2), dtype=np.int64)
     # the engine takes the runs in the order montecarlo's lanes take them (its probe is timed
     # with montecarlo, not here): longest first for the adaptive loop, else in run order
-    order = _RunContext(scenario, spec).longest_first(y0s) if controller in LONGEST_FIRST else np.arange(runs)
+    order = _RunContext(scenario, spec).lane_order(y0s)
 
     def scalar(run: int) -> None:
         states = np.empty((times.size, y0s.shape[1]))

@@ -336,7 +336,7 @@ def test_the_adaptive_runs_are_ordered_by_their_cost_longest_first(adaptive_stud
     of the last third (a reversed or a random order fails both)."""
     context = montecarlo_module._RunContext(adaptive_study, adaptive_study.montecarlo)
     y0s = context.initial_states(range(24))
-    order = context.longest_first(y0s)
+    order = context.lane_order(y0s)
     assert sorted(order.tolist()) == list(range(24))
     solver, times = adaptive_study.solver, adaptive_study.sample_times
     attempts = np.empty(24)
@@ -357,7 +357,7 @@ def test_runs_taken_longest_first_give_the_rows_of_runs_taken_in_order(adaptive_
     """The order in which the lanes take the runs changes no row, on one thread or two or in a
     sweep's chunk: each row is its own run's (the order of this study is not the identity)."""
     context = montecarlo_module._RunContext(adaptive_study, adaptive_study.montecarlo)
-    assert not np.array_equal(context.longest_first(context.initial_states(range(24))), np.arange(24))
+    assert not np.array_equal(context.lane_order(context.initial_states(range(24))), np.arange(24))
     assert adaptive_study.controller in montecarlo_module.LONGEST_FIRST
     longest_first = [montecarlo(adaptive_study, workers=w).rows for w in (1, 2)]
     runs = [5, 3, 11, 0, 17, 23, 8]  # a sweep's chunk (context.rows): the rows in the order asked

@@ -431,10 +431,7 @@ class _RunContext:
         y0s = self.initial_states(runs)
         scenario = self.scenario
         tolerance = scenario.output.settle_tolerance
-        if scenario.controller not in LONGEST_FIRST:
-            done = ensemble.simulate_runs(self.fleet, y0s, scenario.sample_times, scenario.solver, tolerance)
-            return self.ensemble_rows(runs, y0s, done)
-        order = self.longest_first(y0s)  # the lanes take them longest first; the rows come back in order
+        order = self.lane_order(y0s)  # the rows come back in the order asked
         done = ensemble.simulate_runs(self.fleet, y0s[order], scenario.sample_times, scenario.solver, tolerance)
         rows = self.ensemble_rows([runs[i] for i in order], y0s[order], done)
         return [rows[p] for p in np.argsort(order)]
@@ -446,12 +443,15 @@ class _RunContext:
         self.layout.blocks(y0s)[:, :, [X, Y, THETA]] = initial_poses(self.scenario, self.spec, runs)
         return y0s
 
-    def longest_first(self, y0s: np.ndarray) -> np.ndarray:
-        """The order of the runs from ``y0s`` (R, n) by their probed cost, longest first: each is
+    def lane_order(self, y0s: np.ndarray) -> np.ndarray:
+        """The order in which the lanes take the runs from ``y0s`` (R, n): run order, or, for the
+        controllers of LONGEST_FIRST, by their probed cost, longest first. Each is then
         integrated for PROBE_STEPS accepted steps (the compiled engine, the study's solver), and
         the one that reached the earliest time, its steps the shortest, comes first (ties in run
-        order). The probe decides only the order in which the lanes take the runs, never a
-        run's steps or result: each run is integrated from its own start in the lanes."""
+        order). The order never changes a run's steps or result: each run is integrated from
+        its own start in the lanes."""
+        if self.scenario.controller not in LONGEST_FIRST:
+            return np.arange(len(y0s))
         scenario, solver = self.scenario, self.scenario.solver
         times = scenario.sample_times
         t0, t_end = float(times[0]), float(times[-1])
@@ -460,7 +460,7 @@ class _RunContext:
         reached = np.empty(len(y0s))
         for r, y0 in enumerate(y0s):
             probe = dop853.integrate(
-                fleet, y0.copy(), t0, t_end, first_sample, solver.rtol, solver.atol,
+                fleet, y0, t0, t_end, first_sample, solver.rtol, solver.atol,
                 solver.divergence_bound, PROBE_STEPS, sample,
             )  # fmt: skip
             reached[r] = probe[1]
@@ -606,7 +606,7 @@ POLL = 0.002
 """Seconds between two looks at a queue (its ended runs, the states to write ahead)."""
 LONGEST_FIRST = ("adaptive",)
 """Controllers whose runs the ensemble's lanes take in the order of their probed cost, longest
-first (:meth:`_RunContext.longest_first`), not in run order. A study cannot end before its
+first (:meth:`_RunContext.lane_order`), not in run order. A study cannot end before its
 slowest run, and the adaptive loop's runs differ by 100x in steps: taken in run order, the slowest
 of benchmark 9's study (run 138 of 200) started late and ended alone, the other core idle for
 1.8 s of about 4. Taken longest first, the long runs start at once and the short ones fill the
@@ -674,8 +674,7 @@ def _run_on_queues(
     ``notice`` (the progress bar's) is told when the engine is slow to start: it is compiling."""
     scenario, total = context.scenario, context.spec.runs
     ahead = AHEAD_LANES * ensemble.LANES * workers
-    longest_first = scenario.controller in LONGEST_FIRST
-    block = ORDER_BLOCK if longest_first else ensemble.LANES
+    block = ORDER_BLOCK if scenario.controller in LONGEST_FIRST else ensemble.LANES
     stopped = False
     for first in range(0, total, QUEUE_RUNS):
         count = min(QUEUE_RUNS, total - first)
@@ -702,7 +701,7 @@ def _run_on_queues(
                     if published == written:  # the next block's states, in the order the lanes take them
                         start, written = written, min(count, written + block)
                         states = context.initial_states(range(first + start, first + written))
-                        order = context.longest_first(states) if longest_first else np.arange(written - start)
+                        order = context.lane_order(states)
                         queue.y0s[start:written] = states[order]
                         run_of_row[start:written] = first + start + order
                     published = min(written, published + ensemble.LANES)
