@@ -9,6 +9,7 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 from plain_model import PlainFleet
+from scipy.integrate import quad
 
 from leaderfollower import load_scenario
 from leaderfollower.core.closedloop import SIGNAL_COLUMNS, fleet_rhs
@@ -46,6 +47,19 @@ def pe_by_hand(t: float) -> tuple[float, float, float, float]:
 def vanishing_by_hand(t: float) -> tuple[float, float, float, float]:
     v, w = (1 + 100 * t) ** -0.5, (1 + 200 * t) ** -0.5  # v̇ = -50 v³, ω̇ = -100 ω³, v(0) = ω(0) = 1
     return v, w, -50 * v**3, -100 * w**3
+
+
+def vanishing_rho(t_end: float, rho0: float = 1.0, threshold: float = 0.1) -> float:
+    """ρ(t_end) of a robot whose ρ is driven by the reference of ``vanishing_by_hand``:
+    ρ̇ = -F(η_r) ρ gives ρ0 exp(-∫F dt). |η_r|² = 1/(1 + 100 t) + 1/(1 + 200 t) falls through
+    threshold² once, at 1 + 100 t* = a the root above 1 of 2 h² a² - (h² + 3) a + 1 = 0 (h the
+    threshold); F = |η_r| before, 0 after. The integral of |η_r| is elliptic: by quadrature."""
+    h2 = threshold**2
+    a = ((h2 + 3.0) + np.sqrt((h2 + 3.0) ** 2 - 8.0 * h2)) / (4.0 * h2)
+    t_star = (a - 1.0) / 100.0
+    speed = lambda t: np.sqrt(1.0 / (1.0 + 100.0 * t) + 1.0 / (1.0 + 200.0 * t))  # noqa: E731
+    integral, _ = quad(speed, 0.0, min(t_star, t_end), epsabs=1e-14, epsrel=1e-13)
+    return rho0 * float(np.exp(-integral))
 
 
 def p_by_hand(t: float) -> tuple[float, float]:

@@ -6,9 +6,13 @@ leaders before followers, every robot computes ``e``, ``η*``, ``η̇*`` from it
 leader message it has (the one sent ``delay`` samples ago, the one of sample 0 before that), its
 torque by (22) or (24a) clipped to the limit, ``ρ_{k+1} = ρ_k exp(-F T)`` and
 ``Θ̂_{k+1} = Θ̂_k - T γ Φᵀ η̃`` (or the normalised step, divided by ``1 + T γ |Φ|²``, then
-projected onto a box). Between samples the plant is integrated by classical Runge-Kutta on
-``ceil(T / substep)`` equal substeps, the same scheme the compiled loop uses (so the two agree to
-rounding). No noise, no loss; the leader's acceleration is the one it sends (message mode).
+projected onto a box). Between samples the plant is integrated either by classical Runge-Kutta
+on ``ceil(T / substep)`` equal substeps (``plant="rk4"``, the scheme of the compiled loop's
+``plant_integrator = "rk4"``, so the two agree to rounding) or accurately, by SciPy's DOP853 at
+rtol = atol = 1e-12 over each interval (``plant="accurate"``). No noise, no loss; the leader's
+acceleration is the one it sends (``leader_acceleration="message"``) or the backward difference of
+the last two distinct messages the follower used, divided by their stamps' difference (zero while
+it has used only one; ``"estimate"``).
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from plain_model import (
     virtual_controls_derivative,
     weight_function_F,
 )
+from scipy.integrate import solve_ivp
 
 
 def plain_sampled_loop(
@@ -56,6 +61,8 @@ def plain_sampled_loop(
     normalized: bool = False,
     bounds: np.ndarray | None = None,
     rho_mode: str = "leader",
+    plant: str = "rk4",
+    leader_acceleration: str = "message",
 ) -> dict[str, np.ndarray]:
     """Run the loop; returns per-sample ``t`` (K,), ``states`` (K, N, 5) at the samples, ``tau``
     (K, N, 2) held torques (for the kinematic law: the velocity commands), ``rho``, ``theta_hat``
@@ -70,6 +77,7 @@ def plain_sampled_loop(
     theta_hat = np.array(estimate0, dtype=float)
     sent: list[list[np.ndarray]] = [[] for _ in range(n)]  # every message a robot sent, by sample
     held = np.zeros((n, 2))  # u = B τ (dynamic laws) or (v*, ω*) (kinematic)
+    used: list[list[np.ndarray]] = [[] for _ in range(n)]  # the distinct messages each follower used
     out = {
         name: [] for name in ("t", "states", "tau", "rho", "theta_hat", "message_time")
     }  # lists of per-sample arrays
@@ -106,6 +114,14 @@ def plain_sampled_loop(
                 message = sent[leader][max(k - delay, 0)]
                 stamp, leader_pose, eta_l, eta_l_dot = message[0], message[1:4], message[4:6], message[6:8]
                 eta_forwarded = message[8:10]
+                if not used[i] or used[i][-1][0] != stamp:
+                    used[i].append(message)
+                if leader_acceleration == "estimate":
+                    if len(used[i]) < 2:
+                        eta_l_dot = np.zeros(2)
+                    else:
+                        last, before = used[i][-1], used[i][-2]
+                        eta_l_dot = (last[4:6] - before[4:6]) / (last[0] - before[0])
             e = formation_errors(leader_pose, np.array([x, y, theta]), offsets[i])
             eta_star = virtual_controls(e, eta_l, rho[i], p, kx, ky, ktheta)
             eta = eta_star if controller == "kinematic" else np.array([v, w])
@@ -152,6 +168,17 @@ def plain_sampled_loop(
         out["message_time"].append(stamps)
 
         t_next = min((k + 1) * period, duration)
+        if plant == "accurate":
+
+            def rate(a: float, z: np.ndarray) -> np.ndarray:
+                d_ref, d_robots = plant_rate(a, z[:3], z[3:].reshape(n, 5))
+                return np.concatenate([d_ref, d_robots.ravel()])
+
+            z = solve_ivp(
+                rate, (t, t_next), np.concatenate([pose_r, robots.ravel()]), method="DOP853", rtol=1e-12, atol=1e-12
+            ).y[:, -1]
+            pose_r, robots = z[:3], z[3:].reshape(n, 5)
+            continue
         steps = max(1, math.ceil((t_next - t) / substep - 1e-9))
         h = (t_next - t) / steps
         for s in range(steps):

@@ -18,7 +18,6 @@ from leaderfollower.core.closedloop import (
     SIGNAL_COLUMNS,
     E,
     U,
-    fleet_rhs,
 )
 from leaderfollower.engine.fleet import fleet_arrays, initial_state, state_layout
 from leaderfollower.scenario.types import VanishingReference
@@ -119,17 +118,24 @@ def test_adaptive_lyapunov_derivative_is_minus_kd_eta_tilde_squared():
 
 
 def test_vector_field_compiles_without_reference_counting():
-    """No atomic refcount operation in the body of fleet_rhs: it is called ~10^5 times per run, and
-    a callee that may raise (an unpruned error path) once made them half of its cost."""
+    """No atomic refcount operation in the walk of the fleet (fleet_walk, inlined in every engine's
+    stage loop): it runs ~10^5 times per run, and a callee that may raise (an unpruned error path)
+    once made them half of its cost."""
     import re
 
     from numba import njit
 
+    from leaderfollower.core.closedloop import ReferenceSignals, fleet_walk
+    from leaderfollower.core.layout import ADAPTIVE
+
+    def walk_once(reference, y, fleet, dy, signals):
+        fleet_walk(ADAPTIVE, reference, y, fleet, dy, signals)
+
     scenario = random_tree_scenario("adaptive", robots=5)
     fleet, y = fleet_arrays(scenario), initial_state(scenario)
-    fresh = njit(nogil=True, error_model="numpy")(fleet_rhs.py_func)  # the cached one cannot be inspected
-    fresh(0.5, y, fleet, np.empty(y.size), np.empty((5, SIGNAL_COLUMNS)))
+    fresh = njit(nogil=True, error_model="numpy")(walk_once)
+    fresh(ReferenceSignals(1.0, 0.0, 0.5, 0.0, 0.3, 0.1), y, fleet, np.empty(y.size), np.empty((5, SIGNAL_COLUMNS)))
     (ir,) = fresh.inspect_llvm().values()
-    bodies = [f for f in ir.split("\ndefine ") if re.match(r"[^@]*@_ZN\d+leaderfollower4core10closedloop9fleet_rhs", f)]
+    bodies = [f for f in ir.split("\ndefine ") if re.match(r"[^@]*@_ZN\d+test_closedloop.*?\d+walk_once", f)]
     assert len(bodies) == 1
     assert "@NRT_incref(" not in bodies[0] and "@NRT_decref(" not in bodies[0]

@@ -10,16 +10,11 @@ from conftest import random_tree_scenario
 from scipy.integrate import solve_ivp
 
 from leaderfollower import simulate
-from leaderfollower.core.closedloop import (
-    SIGNAL_COLUMNS,
-    fleet_rhs,
-    fleet_rhs_at,
-    reference_columns,
-    vector_field,
-)
+from leaderfollower.core.closedloop import REFERENCE_PROGRAMS, reference_columns, vector_field
 from leaderfollower.engine.fleet import fleet_arrays, initial_state
 from leaderfollower.engine.simulation import integrate_compiled
 from leaderfollower.scenario.types import SetpointReference, VanishingReference
+from leaderfollower.signals.expressions import eval_signal
 
 
 def scipy_reference(scenario):
@@ -56,11 +51,10 @@ CASES = [
 
 
 @pytest.mark.parametrize("reference", ["expression", "vanishing", "setpoint", "table"])
-def test_an_attempts_reference_columns_give_fleet_rhs_to_the_last_bit(reference, paper):
-    """The compiled engine evaluates the reference's signals at all of an attempt's evaluation
-    times in one pass (reference_columns) and each evaluation takes its column (fleet_rhs_at):
-    the rates and signals are fleet_rhs's at the same time to the last bit, for every kind of
-    reference, at columns in any order."""
+def test_an_attempts_reference_columns_are_the_scalar_interpreters_to_the_last_bit(reference, paper):
+    """The engines evaluate the reference's signals at all of an attempt's evaluation times in one
+    pass (reference_columns): each column is what the one-time interpreter (eval_signal) gives at
+    that time, to the last bit, for every kind of reference, at times in any order."""
     if reference == "table":
         scenario = dataclasses.replace(paper("recorded-reference"), controller="adaptive")
     else:
@@ -68,22 +62,21 @@ def test_an_attempts_reference_columns_give_fleet_rhs_to_the_last_bit(reference,
         kinds = {"vanishing": VanishingReference(a=50.0, b=100.0, v0=1.0, omega0=1.0), "setpoint": SetpointReference()}
         if reference in kinds:
             scenario = dataclasses.replace(scenario, reference=kinds[reference])
-    fleet, y0 = fleet_arrays(scenario), initial_state(scenario)
+    fleet = fleet_arrays(scenario)
     rng = np.random.default_rng(7)
     width = 16
     times = rng.uniform(0.0, 40.0, width)
     depth = fleet.stack.shape[0]
     table = np.full(6 * width, np.nan)
     reference_columns(fleet, times, width, width, np.zeros(2 * depth * width), np.zeros(3 * depth), table)
-    n_robots = fleet.parents.size
+    rows = table.reshape(6, width)
+    stack = np.zeros_like(fleet.stack)
     for column in rng.permutation(width):
-        y = y0 + rng.normal(scale=[1.0] * 3 + [0.5] * (y0.size - 3))
-        dy, signals = np.full(y0.size, np.nan), np.full((n_robots, SIGNAL_COLUMNS), np.nan)
-        fleet_rhs_at(int(column), table, width, y, fleet, dy, signals)
-        expected_dy, expected_signals = np.empty(y0.size), np.empty((n_robots, SIGNAL_COLUMNS))
-        fleet_rhs(times[column], y, fleet, expected_dy, expected_signals)
-        np.testing.assert_array_equal(dy, expected_dy)
-        np.testing.assert_array_equal(signals, expected_signals)
+        for p, program in enumerate(REFERENCE_PROGRAMS):
+            value, rate = eval_signal(
+                fleet.ops, fleet.consts, fleet.start, program, times[column], fleet.breaks, fleet.coeffs, stack
+            )
+            assert (rows[2 * p, column], rows[2 * p + 1, column]) == (value, rate)
 
 
 @pytest.mark.parametrize("case", CASES)

@@ -62,28 +62,57 @@ def plain_run(scenario: lf.Scenario, **extra) -> dict[str, np.ndarray]:
     [("dynamic", "leader"), ("adaptive", "leader"), ("kinematic", "leader"),
      ("dynamic", "forwarded"), ("adaptive", "forwarded"), ("kinematic", "minimum")],
 )  # fmt: skip
-def test_the_compiled_loop_agrees_with_a_plain_implementation_on_a_random_tree(controller, rho_mode):
+@pytest.mark.parametrize("plant", ["rk4", "dop853"])
+def test_the_compiled_loop_agrees_with_a_plain_implementation_on_a_random_tree(controller, rho_mode, plant):
+    """With ``plant_integrator = "rk4"`` the loop agrees with the plain loop's own RK4 to rounding;
+    with the default DOP853 at tight tolerances, with the plain loop integrating its plant
+    accurately (SciPy's DOP853 at 1e-12 over each interval)."""
     scenario = random_tree_scenario(controller, duration=5.0)
     scenario = dataclasses.replace(scenario, excitation=dataclasses.replace(scenario.excitation, rho_mode=rho_mode))
-    extra = {}
-    loop = {"rate_hz": 50.0, "torque_limit": 5.0, "delay_samples": 2}
+    if plant == "dop853":
+        scenario = dataclasses.replace(scenario, solver=dataclasses.replace(scenario.solver, rtol=1e-12, atol=1e-12))
+    extra = {"plant": "rk4" if plant == "rk4" else "accurate"}
+    tolerance = 1e-8 if plant == "rk4" else 1e-7
+    loop = {"rate_hz": 50.0, "torque_limit": 5.0, "delay_samples": 2, "plant_integrator": plant}
     if controller == "adaptive":  # forward Euler with these random gains drives Θ̂ to hundreds, chaotically
         loop.update(adaptation="normalized", estimate_bounds=BOUNDS)
-        extra = {"normalized": True, "bounds": np.array(BOUNDS)}
+        extra.update(normalized=True, bounds=np.array(BOUNDS))
     scenario = with_loop(scenario, **loop)
     trace = run_loop(scenario, record_trace=True).trace
     plain = plain_run(scenario, **extra)
     assert trace.shape[0] == plain["t"].size == 250
     pose = 3 if controller == "kinematic" else 5  # the kinematic robot's v, ω are its commands
-    np.testing.assert_allclose(trace[:, :, MEASURED : MEASURED + pose], plain["states"][:, :, :pose], rtol=0, atol=1e-8)
+    measured = trace[:, :, MEASURED : MEASURED + pose]
+    np.testing.assert_allclose(measured, plain["states"][:, :, :pose], rtol=0, atol=tolerance)
     held = trace[:, :, COMMAND : COMMAND + 2] if controller == "kinematic" else trace[:, :, TAU : TAU + 2]
-    np.testing.assert_allclose(held, plain["tau"], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(held, plain["tau"], rtol=0, atol=tolerance)
     np.testing.assert_allclose(trace[:, :, RHO], plain["rho"], rtol=0, atol=1e-10)
     np.testing.assert_array_equal(trace[:, :, STAMP], plain["message_time"])
     if controller == "adaptive":
-        np.testing.assert_allclose(trace[:, :, THETA_HAT : THETA_HAT + 3], plain["theta_hat"], rtol=0, atol=1e-8)
+        np.testing.assert_allclose(trace[:, :, THETA_HAT : THETA_HAT + 3], plain["theta_hat"], rtol=0, atol=tolerance)
     if controller != "kinematic":
         assert (np.abs(trace[:, :, TAU : TAU + 2]) == 5.0).mean() > 0.1  # the limit is active
+
+
+def test_estimated_accelerations_down_a_chain_follow_an_accurate_plant(paper):
+    """A 100 Hz adaptive chain whose followers estimate their leaders' accelerations by backward
+    differences (divided by the 10 ms period, so every error of the plant's integration is
+    amplified down the chain): at the scenario's own rtol = 1e-8 the loop stays within 1e-5 of
+    the plain loop with an accurate plant, where fixed 5 ms RK4 substeps are 1e-4 or more away."""
+    scenario = with_loop(
+        paper("paper-pe-adaptive"), duration=5.0, rate_hz=100.0, leader_acceleration="estimate",
+        adaptation="normalized", estimate_bounds=BOUNDS,
+    )  # fmt: skip
+    extra = {"normalized": True, "bounds": np.array(BOUNDS), "leader_acceleration": "estimate"}
+    accurate = plain_run(scenario, plant="accurate", **extra)
+    fixed = plain_run(scenario, plant="rk4", **extra)
+    trace = run_loop(scenario, record_trace=True).trace
+    assert trace.shape[0] == accurate["t"].size == 500
+    error = np.abs(trace[:, :, MEASURED : MEASURED + 5] - accurate["states"]).max(axis=(0, 2))
+    assert error.max() < 1e-5, error
+    assert np.abs(fixed["states"] - accurate["states"]).max() > 1e-4  # the check can tell the two apart
+    meta = lf.simulate(scenario).solver
+    assert meta["plant_integrator"] == "dop853" and meta["rtol"] == 1e-8
 
 
 def test_the_sampled_known_parameter_loop_converges_linearly_to_the_continuous_one(paper):
@@ -102,7 +131,9 @@ def test_the_sampled_known_parameter_loop_converges_linearly_to_the_continuous_o
 
 
 def test_every_held_torque_satisfies_the_limit_and_the_plant_receives_exactly_it(paper):
-    scenario = with_loop(paper("paper-pe-dynamic"), duration=2.0, rate_hz=50.0, torque_limit=3.0)
+    scenario = with_loop(
+        paper("paper-pe-dynamic", rtol=1e-12, atol=1e-12), duration=2.0, rate_hz=50.0, torque_limit=3.0
+    )
     run = run_loop(scenario, record_trace=True)
     tau = run.trace[:, :, TAU : TAU + 2]
     assert np.all(np.abs(tau) <= 3.0) and np.mean(np.abs(tau) == 3.0) > 0.2

@@ -10,14 +10,29 @@ import numpy as np
 import pytest
 from conftest import wait_until
 from numba import njit
-from test_ensemble import CASES, _initial_states
+from test_ensemble import CASES, _initial_states, assert_runs_agree, runs_of
 
 from leaderfollower.engine import ensemble
 from leaderfollower.engine._atomic import compare_exchange, load_acquire
 from leaderfollower.engine.fleet import fleet_arrays
+from leaderfollower.engine.lanes import stepper
+from leaderfollower.engine.lanes.claims import hand_over, take_handed
+from leaderfollower.engine.lanes.layout import (
+    ENDED,
+    FLAG_HANDED,
+    LANES,
+    LF_H_ABS,
+    LF_T,
+    LI_FLAGS,
+    LI_RUN,
+    NOT_STARTED,
+    Q_HANDED,
+    Q_LOCK,
+    Q_STOP,
+)
+from leaderfollower.engine.lanes.workspace import workspaces
+from leaderfollower.engine.stepping import FINISHED
 
-FIELDS = ("status", "t_stop", "nfev", "accepted", "rejected", "samples", "initial_distance", "final_e")
-FIELDS += ("settle_time", "peak_tau", "final_theta_tilde", "bad_component")
 _wait_until = partial(wait_until, what="the queue's threads did not get there in time", timeout=60.0, interval=0.001)
 
 
@@ -68,16 +83,17 @@ def test_threads_taking_from_one_counter_take_every_number_once():
 @pytest.mark.parametrize("case", ["kinematic", "adaptive", "random-tree"])
 def test_threads_sharing_a_queue_give_every_run_its_results_alone(case, paper):
     """Two or three threads take runs from one queue: each run's results are those of one thread
-    taking them all, to the last bit (a run taken twice, or by no thread, would differ)."""
+    taking them all, to the last bit (a run taken twice, or by no thread, would differ), or where
+    not BIT_EQUAL_ORDER within the integration error (see assert_runs_agree: the threads share
+    the last runs, which finish in the scalar engine, whose sums then round otherwise)."""
     scenario = CASES[case](paper)
     y0s = _initial_states(scenario, 40)
     fleet, times, solver = fleet_arrays(scenario), scenario.sample_times, scenario.solver
     alone = ensemble.simulate_runs(fleet, y0s, times, solver)
-    assert np.all(alone.status == ensemble.FINISHED)
+    assert np.all(alone.status == FINISHED)
     for threads in (2, 3):
         shared = ensemble.simulate_runs(fleet, y0s, times, solver, threads=threads)
-        for field in FIELDS:
-            np.testing.assert_array_equal(getattr(shared, field), getattr(alone, field), err_msg=field)
+        assert_runs_agree(shared, alone, fleet)
 
 
 def test_a_queue_runs_what_is_published_and_stops_before_the_rest(paper):
@@ -93,12 +109,12 @@ def test_a_queue_runs_what_is_published_and_stops_before_the_rest(paper):
     assert queue.taken == 0 and queue.harvest().size == 0  # nothing published: nothing taken
     queue.y0s[:12] = y0s[:12]
     queue.publish(12)
-    _wait_until(lambda: np.all(queue.ended[:12] == ensemble.ENDED))
+    _wait_until(lambda: np.all(queue.ended[:12] == ENDED))
     assert queue.taken == 12 and not queue.wait(0.05)  # the threads wait for more runs
     first = queue.harvest()
     queue.y0s[12:20] = y0s[12:20]
     queue.publish(20)
-    _wait_until(lambda: np.all(queue.ended[12:20] == ensemble.ENDED))
+    _wait_until(lambda: np.all(queue.ended[12:20] == ENDED))
     queue.stop()
     assert queue.wait(60.0)
     second = queue.harvest()
@@ -107,9 +123,8 @@ def test_a_queue_runs_what_is_published_and_stops_before_the_rest(paper):
     assert queue.harvest().size == 0  # each run harvested once
     alone = ensemble.simulate_runs(fleet, y0s[:20], times, solver)
     done = queue.results()
-    for field in FIELDS:
-        np.testing.assert_array_equal(getattr(done, field)[:20], getattr(alone, field), err_msg=field)
-    np.testing.assert_array_equal(done.status[20:], ensemble.NOT_STARTED)
+    assert_runs_agree(runs_of(done, slice(0, 20)), alone, fleet)
+    np.testing.assert_array_equal(done.status[20:], NOT_STARTED)
 
 
 def test_a_stop_lets_the_runs_under_way_end(paper):
@@ -128,12 +143,11 @@ def test_a_stop_lets_the_runs_under_way_end(paper):
     taken = queue.taken
     assert 0 < taken < 200
     done = queue.results()
-    assert np.all(done.status[:taken] == ensemble.FINISHED)
-    assert np.all(done.status[taken:] == ensemble.NOT_STARTED)
+    assert np.all(done.status[:taken] == FINISHED)
+    assert np.all(done.status[taken:] == NOT_STARTED)
     np.testing.assert_array_equal(np.sort(queue.harvest()), np.arange(taken))
     alone = ensemble.simulate_runs(fleet, y0s[:taken], times, solver)
-    np.testing.assert_array_equal(done.accepted[:taken], alone.accepted)
-    np.testing.assert_array_equal(done.final_e[:taken], alone.final_e)
+    assert_runs_agree(runs_of(done, slice(0, taken)), alone, fleet, ("accepted", "final_e"))
 
 
 def test_the_pool_gives_the_run_with_most_steps_left_first(paper):
@@ -143,7 +157,7 @@ def test_the_pool_gives_the_run_with_most_steps_left_first(paper):
     fleet, times, solver = fleet_arrays(scenario), scenario.sample_times, scenario.solver
     n = _initial_states(scenario, 1).shape[1]
     queue = ensemble.RunQueue(fleet, 3, n, times, solver)
-    lanes, _ = ensemble.workspaces(fleet, n)
+    lanes, _ = workspaces(fleet, n)
     rng = np.random.default_rng(0)
     lanes.y[:], lanes.f[:], lanes.acc[:] = (
         rng.random(lanes.y.size),
@@ -153,34 +167,37 @@ def test_the_pool_gives_the_run_with_most_steps_left_first(paper):
     kept = {}
     # runs 0, 1, 2 in lanes 3, 7, 9, at the start of a step: 10, 40 and 20 steps left to t = 6
     for k, (run, t) in zip((3, 7, 9), ((0, 5.0), (1, 2.0), (2, 4.0)), strict=True):
-        lanes.lane_int[ensemble.LI_RUN, k] = run
-        lanes.lane_float[ensemble.LF_T, k], lanes.lane_float[ensemble.LF_H_ABS, k] = t, 0.1
-        kept[run] = (lanes.y[k :: ensemble.LANES].copy(), lanes.f[k :: ensemble.LANES].copy(), lanes.acc[:, k].copy())
-        ensemble._hand_over(lanes, k, queue.queue, queue.pool)
-    assert queue.queue[ensemble.Q_HANDED] == 3
+        lanes.lane_int[LI_RUN, k] = run
+        lanes.lane_float[LF_T, k], lanes.lane_float[LF_H_ABS, k] = t, 0.1
+        kept[run] = (lanes.y[k::LANES].copy(), lanes.f[k::LANES].copy(), lanes.acc[:, k].copy())
+        hand_over(lanes, k, queue.queue, queue.pool)
+    assert queue.queue[Q_HANDED] == 3
     order = []
     for _ in range(3):
-        assert ensemble._take_handed(lanes, 0, queue.queue, queue.pool, 6.0)
-        run = int(lanes.lane_int[ensemble.LI_RUN, 0])
+        assert take_handed(lanes, 0, queue.queue, queue.pool, 6.0)
+        run = int(lanes.lane_int[LI_RUN, 0])
         order.append(run)
         y, f, acc = kept[run]
-        np.testing.assert_array_equal(lanes.y[:: ensemble.LANES], y)
-        np.testing.assert_array_equal(lanes.f[:: ensemble.LANES], f)
+        np.testing.assert_array_equal(lanes.y[::LANES], y)
+        np.testing.assert_array_equal(lanes.f[::LANES], f)
         np.testing.assert_array_equal(lanes.acc[:, 0], acc)
-        assert lanes.lane_int[ensemble.LI_FLAGS, 0] & ensemble.FLAG_HANDED
+        assert lanes.lane_int[LI_FLAGS, 0] & FLAG_HANDED
     assert order == [1, 2, 0]
-    assert not ensemble._take_handed(lanes, 0, queue.queue, queue.pool, 6.0)
-    assert queue.queue[ensemble.Q_LOCK] == 0  # the lock is free
+    assert not take_handed(lanes, 0, queue.queue, queue.pool, 6.0)
+    assert queue.queue[Q_LOCK] == 0  # the lock is free
 
 
 def test_a_thread_that_fails_stops_the_queue_and_its_error_is_raised(paper, monkeypatch):
     """A thread whose kernel raises stops the queue; the other threads end the runs under way
     and stop waiting for its hand-overs, and ``wait`` raises the error (instead of waiting for
-    ever)."""
+    ever). The kernel is replaced where RunQueue.work looks it up at each call: the fleet's
+    controller's entry of the KERNELS table (lanes.stepper's, which ensemble imports)."""
     scenario = CASES["dynamic"](paper)
     y0s = _initial_states(scenario, 40)
     fleet, times, solver = fleet_arrays(scenario), scenario.sample_times, scenario.solver
-    real, lock, failed = ensemble.integrate_runs, threading.Lock(), []
+    kernels = ensemble.KERNELS
+    assert kernels is stepper.KERNELS
+    real, lock, failed = kernels[fleet.controller], threading.Lock(), []
 
     def fails_once(*args):
         with lock:  # the first call with runs to take (not the compile-ahead call of start)
@@ -190,11 +207,12 @@ def test_a_thread_that_fails_stops_the_queue_and_its_error_is_raised(paper, monk
             raise RuntimeError("a lane thread failed")
         return real(*args)
 
-    monkeypatch.setattr(ensemble, "integrate_runs", fails_once)
+    monkeypatch.setitem(kernels, fleet.controller, fails_once)
     queue = ensemble.RunQueue(fleet, 40, y0s.shape[1], times, solver)
     queue.y0s[:] = y0s
     queue.publish(40)
     queue.start(2)
     with pytest.raises(RuntimeError, match="a lane thread failed"):
         queue.wait(60.0)
-    assert queue.queue[ensemble.Q_STOP] == 1
+    assert queue.queue[Q_STOP] == 1
+    assert failed.count(True) == 1  # the error raised is the replaced kernel's

@@ -4,6 +4,12 @@ Nothing here knows about fleets, arrays of robots or integrators: each function 
 returns numbers, compiled with Numba and callable from plain Python, so a real robot's control
 loop can call the same code the simulator calls. Notation and equation numbers are the paper's;
 ``e = (e_θ, e_x, e_y)`` is the formation error of a follower with respect to its leader ``l``.
+
+The functions are inlined where they are called (``inline="always"``) and written without
+branches (a choice between two values computed beforehand is a select): the ensemble engine calls
+them inside loops over its lanes, which LLVM turns into vector instructions only when the loop
+body has no calls and no branches. :mod:`leaderfollower.core.law` composes them into the closed
+loop of one robot.
 """
 
 from __future__ import annotations
@@ -15,30 +21,35 @@ from leaderfollower.core.layout import RHO_FORWARDED, RHO_LEADER
 from leaderfollower.core.model import coriolis_term, inertia_times
 from leaderfollower.signals.trig import sincos
 
-_SERIES_BELOW = 2e-2  # |s| under which sinc and its derivative use their Taylor series
+SERIES_BELOW = 2e-2
+"""``|s|`` under which ``sinc`` and its derivative use their Taylor series (to full double
+precision there; the closed forms lose digits to cancellation near 0)."""
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def sinc(s: float) -> float:
     """``φ(s) = sin(s)/s`` with ``φ(0) = 1`` (series near 0 to full double precision)."""
-    if abs(s) < _SERIES_BELOW:
-        s2 = s * s
-        return 1.0 - s2 / 6.0 * (1.0 - s2 / 20.0 * (1.0 - s2 / 42.0))
+    closed = abs(s) >= SERIES_BELOW
+    s2 = s * s
+    series = 1.0 - s2 / 6.0 * (1.0 - s2 / 20.0 * (1.0 - s2 / 42.0))
     sin_s, _ = sincos(s)
-    return sin_s / s
+    ratio = sin_s / (s if closed else 1.0)
+    return ratio if closed else series
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def sinc_derivative(s: float) -> float:
     """``φ'(s) = (s cos s - sin s)/s²`` (series ``-s/3 + s³/30 - s⁵/840`` near 0)."""
-    if abs(s) < _SERIES_BELOW:
-        s2 = s * s
-        return -s / 3.0 * (1.0 - s2 / 10.0 * (1.0 - s2 / 28.0))
+    closed = abs(s) >= SERIES_BELOW
+    s2 = s * s
+    series = -s / 3.0 * (1.0 - s2 / 10.0 * (1.0 - s2 / 28.0))
     sin_s, cos_s = sincos(s)
-    return (s * cos_s - sin_s) / (s * s)
+    safe = s if closed else 1.0
+    ratio = (s * cos_s - sin_s) / (safe * safe)
+    return ratio if closed else series
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def formation_error(
     x: float, y: float, theta: float, x_l: float, y_l: float, theta_l: float, d_x: float, d_y: float
 ) -> tuple[float, float, float]:
@@ -52,7 +63,7 @@ def formation_error(
     return theta_l - theta, cos_t * p_x + sin_t * p_y, -sin_t * p_x + cos_t * p_y
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def error_rates(
     e_theta: float, e_x: float, e_y: float, v: float, omega: float, v_l: float, omega_l: float
 ) -> tuple[float, float, float]:
@@ -61,11 +72,22 @@ def error_rates(
     return omega_l - omega, omega * e_y - v + v_l * cos_e, -omega * e_x + v_l * sin_e
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def weight_gain(v_l: float, omega_l: float, threshold: float) -> float:
     """``F(η_l)`` of eq (12) with ``α(s) = s``: 0 inside the dead zone ``|η_l| <= threshold``."""
     norm = np.sqrt(v_l * v_l + omega_l * omega_l)
     return 0.0 if norm <= threshold else norm
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def rho_gain(mode: int, v_l: float, w_l: float, v_r: float, w_r: float, threshold: float) -> float:
+    """``F`` of (11)-(12) for the weight ρ of a robot: of its leader's actual velocity ``η_l`` (the
+    paper's law), of the reference's velocity ``η_r`` forwarded down the tree, or the smaller."""
+    of_leader = weight_gain(v_l, w_l, threshold)
+    of_reference = weight_gain(v_r, w_r, threshold)
+    smaller = of_leader if of_leader < of_reference else of_reference
+    other = of_reference if mode == RHO_FORWARDED else smaller
+    return of_leader if mode == RHO_LEADER else other
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -112,9 +134,12 @@ def virtual_control_rate(
     """``(v̇*, ω̇*)``: the exact time derivative of eq (10), needed by (22) and (24).
 
     ``ė`` comes from (6) and ``ρ̇`` from (11); ``v̇_l, ω̇_l`` is the leader's actual acceleration.
+    ``d|e_xy|/dt`` is taken as 0 where ``|e_xy| = 0``.
     """
     n = np.sqrt(e_x * e_x + e_y * e_y)
-    n_dot = (e_x * e_x_dot + e_y * e_y_dot) / n if n > 0.0 else 0.0
+    moving = n > 0.0
+    ratio = (e_x * e_x_dot + e_y * e_y_dot) / (n if moving else 1.0)
+    n_dot = ratio if moving else 0.0
     phi = sinc(e_theta)
     sin_e, cos_e = sincos(e_theta)
     v_star_dot = v_l_dot * cos_e - v_l * sin_e * e_theta_dot + kx * e_x_dot
@@ -127,7 +152,7 @@ def virtual_control_rate(
     return v_star_dot, omega_star_dot
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def known_parameter_control(
     m1: float,
     m2: float,
@@ -147,7 +172,7 @@ def known_parameter_control(
     return mv + cv - kd * v_tilde, mw + cw - kd * omega_tilde
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def regressor(
     omega: float, v_star: float, omega_star: float, v_star_dot: float, omega_star_dot: float
 ) -> tuple[float, float, float, float, float, float]:
@@ -158,7 +183,7 @@ def regressor(
     )  # fmt: skip
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def adaptive_control(
     m1_hat: float,
     m2_hat: float,
@@ -184,14 +209,3 @@ def adaptive_control(
         -gamma * (f12 * v_tilde + f22 * omega_tilde),
         -gamma * (f13 * v_tilde + f23 * omega_tilde),
     )
-
-
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def rho_gain(mode: int, v_l: float, w_l: float, v_r: float, w_r: float, threshold: float) -> float:
-    """``F`` of (11)-(12) for the weight ρ of a robot: of its leader's actual velocity ``η_l`` (the
-    paper's law), of the reference's velocity ``η_r`` forwarded down the tree, or the smaller."""
-    if mode == RHO_LEADER:
-        return weight_gain(v_l, w_l, threshold)
-    if mode == RHO_FORWARDED:
-        return weight_gain(v_r, w_r, threshold)
-    return min(weight_gain(v_l, w_l, threshold), weight_gain(v_r, w_r, threshold))

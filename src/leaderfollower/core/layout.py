@@ -39,6 +39,11 @@ RHO_KINEMATIC = ROBOT_FIELDS[KINEMATIC].index("rho")
 THETA_HAT = ROBOT_FIELDS[ADAPTIVE].index("m1_hat")  # then m2_hat, c_hat
 STRIDE = tuple(len(ROBOT_FIELDS[code]) for code in (KINEMATIC, DYNAMIC, ADAPTIVE))  # block size by controller
 
+# The plant of the sampled-data loop: the reference's pose, then x, y, θ, v, ω of every robot
+# (the controllers' ρ and Θ̂ change only at samples and are not part of it).
+PLANT_FIELDS = ("x", "y", "theta", "v", "omega")
+PLANT_STRIDE = len(PLANT_FIELDS)
+
 
 @dataclass(frozen=True)
 class StateLayout:

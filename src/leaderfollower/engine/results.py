@@ -208,23 +208,32 @@ def outcome(
     }
 
 
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def accumulate_outcome(
+    final_e: float, settle: float, peak_tau: float, norm_e: float, norm_tau: float, t: float, tolerance: float
+) -> tuple[float, float, float]:
+    """One sample's share of a robot's outcome, samples taken in time order: ``|e|`` at the last
+    sample, the time from which ``|e|`` stays below ``tolerance`` (a sample above it, or NaN,
+    restarts the clock; NaN: not settled) and the largest ``|τ|``. The one reduction of the
+    outcomes: :func:`outcome` runs it over stored samples, the ensemble's lanes as they sample."""
+    settled = norm_e < tolerance
+    since = t if np.isnan(settle) else settle
+    return norm_e, (since if settled else np.nan), max(peak_tau, norm_tau)
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _outcome(t, e, tau, theta_hat, params, tolerance, final_e, settle, peak_tau, final_theta_tilde) -> float:
     samples, robots = e.shape[0], e.shape[1]
     distance = 0.0
     for i in range(robots):
-        settle[i] = np.nan
-        peak = 0.0
-        for k in range(samples - 1, -1, -1):
+        last_e, since, peak = np.nan, np.nan, 0.0
+        for k in range(samples):
             norm = np.sqrt(e[k, i, 0] ** 2 + e[k, i, 1] ** 2 + e[k, i, 2] ** 2)
-            if k == samples - 1:
-                final_e[i] = norm
             if k == 0:
                 distance = max(distance, norm)
-            if norm < tolerance and (k == samples - 1 or settle[i] == t[k + 1]):
-                settle[i] = t[k]  # still inside the run of settled samples that ends the run
-            peak = max(peak, np.sqrt(tau[k, i, 0] ** 2 + tau[k, i, 1] ** 2))
-        peak_tau[i] = peak
+            norm_tau = np.sqrt(tau[k, i, 0] ** 2 + tau[k, i, 1] ** 2)
+            last_e, since, peak = accumulate_outcome(last_e, since, peak, norm, norm_tau, t[k], tolerance)
+        final_e[i], settle[i], peak_tau[i] = last_e, since, peak
         last = theta_hat[samples - 1, i]
         final_theta_tilde[i] = np.sqrt(
             (last[0] - params[i, 0]) ** 2 + (last[1] - params[i, 1]) ** 2 + (last[2] - params[i, 2]) ** 2

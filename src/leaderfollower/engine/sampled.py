@@ -4,11 +4,14 @@ At each of its samples ``t_k = k T`` (every robot at ``[robot_loop] rate_hz`` or
 robots due at the same time sample together, leaders before followers) a robot reads its odometry (the true
 state plus seeded Gaussian noise), takes the newest message of its leader that has arrived
 (``delay_samples`` late, possibly lost), and computes its held torque by the discrete-time law of
-:func:`leaderfollower.core.discrete.sample_update`. Between samples the plant (1)-(3) of every
-robot and the continuous reference vehicle are integrated with the held torques by classical
-fourth-order Runge-Kutta on substeps of at most ``SUBSTEP`` seconds (the plant is smooth between
-samples, so the integration error is far below the sampling effects studied here). The whole loop
-is one compiled function, called chunk by chunk so that noise is drawn in bounded memory.
+:func:`leaderfollower.core.discrete.sample_law`. Between samples the plant (1)-(3) of every
+robot and the continuous reference vehicle are integrated with the held torques by the project's
+DOP853 (:func:`leaderfollower.engine.dop853.advance`) at the scenario's ``[solver] rtol, atol``:
+under a held torque each interval is smooth, so the adaptive steps are few and the plant is as
+accurate as the continuous engine's. ``[robot_loop] plant_integrator = "rk4"`` asks instead for
+classical fourth-order Runge-Kutta on substeps of at most ``SUBSTEP`` seconds. The whole loop is
+one compiled function per controller, called chunk by chunk so that noise is drawn in bounded
+memory.
 
 Messages: a robot's message of sample k is ``(t_k, x, y, θ, v, ω, v̇, ω̇)`` with its *measured* state
 and, in ``"message"`` mode, its own acceleration just after applying its new torque (nominal model);
@@ -30,40 +33,50 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from leaderfollower.core import control, model
-from leaderfollower.core.closedloop import FleetArrays
-from leaderfollower.core.discrete import (
-    ADAPTATION_CODES,
-    OUT_ACCEL,
-    OUT_COLUMNS,
-    OUT_COMMAND,
-    OUT_ETA_STAR,
-    OUT_RHO_NEXT,
-    OUT_TAU,
-    OUT_THETA_HAT_NEXT,
-    sample_update,
+from leaderfollower.core import control
+from leaderfollower.core.closedloop import (
+    REFERENCE_ROWS,
+    FleetArrays,
+    law_settings,
+    plant_walk,
+    reference_at,
+    reference_columns,
+    robot_constants,
 )
-from leaderfollower.core.layout import ADAPTIVE, CONTROLLER_CODES, KINEMATIC, REFERENCE_FIELDS, REFERENCE_SIZE
+from leaderfollower.core.discrete import ADAPTATION_CODES, Sampling, sample_law
+from leaderfollower.core.law import Excitation, Follower, Leader, RobotConstants
+from leaderfollower.core.layout import (
+    ADAPTIVE,
+    CONTROLLER_CODES,
+    KINEMATIC,
+    PLANT_FIELDS,
+    PLANT_STRIDE,
+    REFERENCE_FIELDS,
+    REFERENCE_SIZE,
+)
+from leaderfollower.engine.dop853 import PLANT, advance
 from leaderfollower.engine.fleet import fleet_arrays
 from leaderfollower.engine.results import Result
+from leaderfollower.engine.stepping import FINISHED as PLANT_FINISHED
+from leaderfollower.engine.stepping import TOO_MANY_STEPS, Tolerances
 from leaderfollower.scenario.types import Scenario
-from leaderfollower.signals.expressions import eval_signal
-from leaderfollower.signals.reference import SIGNAL_OMEGA, SIGNAL_P, SIGNAL_V, evaluate_signals, signal_bank
+from leaderfollower.signals.reference import evaluate_signals, signal_bank
 
 SUBSTEP = 5e-3
-"""Largest Runge-Kutta step of the plant between two samples, in seconds."""
+"""Largest Runge-Kutta step of the plant between two samples with ``plant_integrator = "rk4"``, in s."""
 CHUNK = 2048
 """Samples per call of the compiled loop (noise for one chunk is drawn at a time)."""
 
-PLANT_FIELDS = ("x", "y", "theta", "v", "omega")
-PLANT_STRIDE = len(PLANT_FIELDS)
 CONTROLLER_FIELDS = ("rho", "m1_hat", "m2_hat", "c_hat", "tau_1", "tau_2")
 """Per-robot quantities checked at each sample after the plant's: a bad one is reported by name."""
 MESSAGE_SIZE = 10  # t, x, y, θ, v, ω, v̇, ω̇, and the reference's v_r, ω_r the sender forwards
 HELD_COLUMNS = 8  # τ1, τ2, ρ_k, Θ̂_k (3), v*_k, ω*_k: the controller's values in effect
+HELD_TAU, HELD_RHO, HELD_THETA_HAT, HELD_ETA_STAR = 0, 2, 3, 6  # where each starts in a held row
 TRACE_COLUMNS = 15  # stamp of the leader message used, measured state (5), τ (2), ρ_k, Θ̂_k (3), lost, command (2)
 MESSAGE, ESTIMATE = 0, 1
 FINISHED, DIVERGED, CHUNK_DONE = 0, 1, 2
+PLANT_DOP853, PLANT_RK4 = 0, 1
+PLANT_METHODS = {"dop853": PLANT_DOP853, "rk4": PLANT_RK4}
 
 
 class LoopArrays(NamedTuple):
@@ -80,6 +93,11 @@ class LoopArrays(NamedTuple):
     low: np.ndarray  # (3,) projection box of Θ̂ (-inf: none)
     high: np.ndarray
     bound: float  # divergence bound of every checked quantity
+    plant_method: int  # PLANT_DOP853 | PLANT_RK4
+    rtol: float  # the plant's DOP853 tolerances ([solver])
+    atol: float
+    max_steps: int  # the plant's DOP853 steps allowed per interval
+    substep: float  # largest RK4 substep
 
 
 class SampledRun(NamedTuple):
@@ -93,6 +111,8 @@ class SampledRun(NamedTuple):
     bad_robot: int  # -1: the reference (or none)
     bad_field: str
     samples: int  # controller samples taken, all robots
+    plant_steps: tuple[int, int, int]  # the plant integrator's evaluations, accepted and rejected steps
+    plant_status: int  # how the plant's last integration ended (engine.stepping's codes)
     trace: np.ndarray | None  # (samples, N, TRACE_COLUMNS) by each robot's own sample index (NaN: none)
     wall_s: float
 
@@ -114,6 +134,11 @@ def loop_arrays(scenario: Scenario) -> LoopArrays:
         low=low,
         high=high,
         bound=float(scenario.solver.divergence_bound),
+        plant_method=PLANT_METHODS[loop.plant_integrator],
+        rtol=float(scenario.solver.rtol),
+        atol=float(scenario.solver.atol),
+        max_steps=int(scenario.solver.max_steps),
+        substep=SUBSTEP,
     )
 
 
@@ -122,61 +147,50 @@ def sample_count(duration: float, period: float) -> int:
     return max(1, math.ceil(duration / period - 1e-9))
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
-def _reference_velocities(t, fleet):
-    """``v_r(t), ω_r(t)`` of eq (4)."""
-    ops, consts, start, stack = fleet.ops, fleet.consts, fleet.start, fleet.stack
-    v_r, _ = eval_signal(ops, consts, start, SIGNAL_V, t, fleet.breaks, fleet.coeffs, stack)
-    w_r, _ = eval_signal(ops, consts, start, SIGNAL_OMEGA, t, fleet.breaks, fleet.coeffs, stack)
-    return v_r, w_r
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _plant_rhs(v_r, w_r, y, fleet, controller, command, dy):
-    """``ẏ`` of the plant under held commands: the reference vehicle (4) at ``v_r, ω_r`` and every
-    robot's (1)-(3)."""
-    dy[0], dy[1], dy[2] = model.unicycle_rates(y[2], v_r, w_r)
-    for i in range(fleet.parents.size):
-        b = REFERENCE_SIZE + PLANT_STRIDE * i
-        v, w = y[b + 3], y[b + 4]
-        dy[b], dy[b + 1], dy[b + 2] = model.unicycle_rates(y[b + 2], v, w)
-        if controller == KINEMATIC:
-            dy[b + 3] = dy[b + 4] = 0.0
-        else:
-            m1, m2, c = fleet.params[i, 0], fleet.params[i, 1], fleet.params[i, 2]
-            dy[b + 3], dy[b + 4] = model.acceleration(
-                m1, m2, c, v, w, command[i, 0], command[i, 1], fleet.velocity_map[i], fleet.velocity_map_inverse[i]
-            )
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _rk4(t, y, h, fleet, controller, command, k1, k2, k3, k4, work, out):
-    """One classical Runge-Kutta step of size h from (t, y) into ``out`` (the reference's velocities
-    evaluated once per stage time)."""
-    v_r, w_r = _reference_velocities(t, fleet)
-    _plant_rhs(v_r, w_r, y, fleet, controller, command, k1)
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _rk4(controller, fleet, t, y, h, held, stack, known, table, k1, k2, k3, k4, work, out) -> None:
+    """One classical Runge-Kutta step of the plant of size h from (t, y) into ``out``."""
+    times = np.array([t, t + 0.5 * h, t + h])
+    reference_columns(fleet, times, 3, 3, stack, known, table)
+    plant_walk(controller, reference_at(0, table, 3), y, fleet, k1, held)
     for j in range(y.size):
         work[j] = y[j] + 0.5 * h * k1[j]
-    v_r, w_r = _reference_velocities(t + 0.5 * h, fleet)
-    _plant_rhs(v_r, w_r, work, fleet, controller, command, k2)
+    plant_walk(controller, reference_at(1, table, 3), work, fleet, k2, held)
     for j in range(y.size):
         work[j] = y[j] + 0.5 * h * k2[j]
-    _plant_rhs(v_r, w_r, work, fleet, controller, command, k3)
+    plant_walk(controller, reference_at(1, table, 3), work, fleet, k3, held)
     for j in range(y.size):
         work[j] = y[j] + h * k3[j]
-    v_r, w_r = _reference_velocities(t + h, fleet)
-    _plant_rhs(v_r, w_r, work, fleet, controller, command, k4)
+    plant_walk(controller, reference_at(2, table, 3), work, fleet, k4, held)
     for j in range(y.size):
         out[j] = y[j] + h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _bad(value, bound):
     return not np.isfinite(value) or abs(value) > bound
 
 
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _robot_sampling(fleet: FleetArrays, loop: LoopArrays, i: int) -> Sampling:
+    """Robot ``i``'s :class:`~leaderfollower.core.discrete.Sampling`."""
+    b, b_inv = loop.b[i], fleet.b_inverse[i]
+    return Sampling(
+        loop.periods[i], loop.torque_limit, loop.adaptation, (loop.low[0], loop.low[1], loop.low[2]),
+        (loop.high[0], loop.high[1], loop.high[2]), (b[0, 0], b[0, 1], b[1, 0], b[1, 1]),
+        (b_inv[0, 0], b_inv[0, 1], b_inv[1, 0], b_inv[1, 1]),
+    )  # fmt: skip
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _nominal_constants(fleet: FleetArrays, loop: LoopArrays, i: int) -> RobotConstants:
+    """Robot ``i``'s constants with the parameters its controller believes (nominal ones)."""
+    return robot_constants(fleet, i, loop.nominal)
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def run_samples(
+    controller: int,
     fleet: FleetArrays,
     loop: LoopArrays,
     totals: np.ndarray,
@@ -202,7 +216,8 @@ def run_samples(
     held_out: np.ndarray,
     trace: np.ndarray,
     record_trace: bool,
-) -> tuple[int, float, int, int]:
+    counts: np.ndarray,
+) -> tuple[int, int, float, int, int]:
     """Run the samples of every robot, in time order, until the run ends or a robot due at the
     next sample has no noise row left in this chunk (status CHUNK_DONE: the plant waits at that
     sample for the next call).
@@ -210,22 +225,25 @@ def run_samples(
     Robot i takes samples ``k = 0 .. totals[i] - 1`` at ``k T_i``; ``next_k[i]`` is its next one and
     ``base_k[i]`` the sample of row 0 of ``noise`` (chunk, N, 5) and ``uniform`` (chunk, N). Robots
     due at the same time sample together, leaders before followers; the plant then moves to the
-    next sample time of any robot (``clock[0]`` is the plant's time). Every array argument is state
-    carried from chunk to chunk and updated in place; ``cursor[0]`` is the next output sample.
-    Returns ``(status, t_stop, robot, field)`` where ``field`` indexes PLANT_FIELDS then
-    CONTROLLER_FIELDS (robot -1: the reference).
+    next sample time of any robot (``clock[0]`` is the plant's time) by DOP853 at the scenario's
+    tolerances (``loop.plant_method`` DOP853) or RK4 substeps. Every array argument is state
+    carried from chunk to chunk and updated in place; ``cursor[0]`` is the next output sample and
+    ``counts`` the plant integrator's evaluations and accepted and rejected steps. Returns
+    ``(status, integration status, t_stop, robot, field)`` where ``field`` indexes PLANT_FIELDS
+    then CONTROLLER_FIELDS (robot -1: the reference).
     """
-    controller = fleet.controller
     n = fleet.parents.size
     slots = loop.delay + 1
     rows = noise.shape[0]
-    out = np.empty(OUT_COLUMNS)
-    own = np.empty(PLANT_STRIDE)
-    leader = np.empty(9)
     due = np.zeros(n, dtype=np.bool_)
     k1, k2, k3, k4 = np.empty(y.size), np.empty(y.size), np.empty(y.size), np.empty(y.size)
-    work, y_new, y_part = np.empty(y.size), np.empty(y.size), np.empty(y.size)
+    work, y_new, f = np.empty(y.size), np.empty(y.size), np.empty(y.size)
+    depth = max(fleet.stack.shape[0], 1)
+    stack, known = np.empty(2 * depth * 3), np.empty(3 * depth)
+    table = np.empty(REFERENCE_ROWS * 3)
     tolerance = 1e-9 * loop.periods.min()
+    settings = law_settings(fleet)
+    tolerances = Tolerances(loop.rtol, loop.atol, loop.bound, loop.max_steps)
     while True:
         t = clock[0]
         pending = False
@@ -233,28 +251,28 @@ def run_samples(
             due[i] = next_k[i] < totals[i] and abs(next_k[i] * loop.periods[i] - t) <= tolerance
             pending = pending or next_k[i] < totals[i]
             if due[i] and next_k[i] - base_k[i] >= rows:
-                return CHUNK_DONE, t, -1, -1
+                return CHUNK_DONE, PLANT_FINISHED, t, -1, -1
         if t >= t_end or not pending:
-            return FINISHED, t, -1, -1
-        ops, consts, start, stack = fleet.ops, fleet.consts, fleet.start, fleet.stack
-        v_r, v_r_dot = eval_signal(ops, consts, start, SIGNAL_V, t, fleet.breaks, fleet.coeffs, stack)
-        w_r, w_r_dot = eval_signal(ops, consts, start, SIGNAL_OMEGA, t, fleet.breaks, fleet.coeffs, stack)
-        p, p_dot = eval_signal(ops, consts, start, SIGNAL_P, t, fleet.breaks, fleet.coeffs, stack)
+            return FINISHED, PLANT_FINISHED, t, -1, -1
+        reference_columns(fleet, np.array([t]), 1, 3, stack, known, table)
+        reference = reference_at(0, table, 3)
+        excitation_p, excitation_p_dot = reference.p, reference.p_dot
         for i in fleet.order:
             if not due[i]:
                 continue
             k = next_k[i]
             row = k - base_k[i]
-            period = loop.periods[i]
             base = REFERENCE_SIZE + PLANT_STRIDE * i
-            for j in range(PLANT_STRIDE):
-                own[j] = y[base + j] + noise[row, i, j]
+            x_m = y[base] + noise[row, i, 0]
+            y_m = y[base + 1] + noise[row, i, 1]
+            theta_m = y[base + 2] + noise[row, i, 2]
+            v_m = y[base + 3] + noise[row, i, 3]
+            w_m = y[base + 4] + noise[row, i, 4]
             parent = fleet.parents[i]
             lost = False
-            if parent < 0:
-                leader[0], leader[1], leader[2] = y[0], y[1], y[2]
-                leader[3], leader[4], leader[5], leader[6] = v_r, w_r, v_r_dot, w_r_dot
-                leader[7], leader[8] = v_r, w_r  # computed on board: exact
+            if parent < 0:  # the reference, computed on board: exact
+                leader = Leader(y[0], y[1], y[2], reference.v, reference.omega, reference.v_dot, reference.omega_dot)
+                forwarded_v, forwarded_w = reference.v, reference.omega
                 stamp = t
             else:
                 sent = next_k[parent] - 1 - loop.delay  # the leader's newest sample is next_k - 1
@@ -267,103 +285,132 @@ def run_samples(
                         count[i] += 1
                 msg = received[i]
                 stamp = msg[0]
-                for j in range(5):
-                    leader[j] = msg[1 + j]
-                leader[7], leader[8] = msg[8], msg[9]
                 if loop.acceleration_mode == MESSAGE:
-                    leader[5], leader[6] = msg[6], msg[7]
+                    a_v, a_w = msg[6], msg[7]
                 elif count[i] >= 2:
                     gap = msg[0] - previous[i, 0]
-                    leader[5] = (msg[4] - previous[i, 4]) / gap
-                    leader[6] = (msg[5] - previous[i, 5]) / gap
+                    a_v, a_w = (msg[4] - previous[i, 4]) / gap, (msg[5] - previous[i, 5]) / gap
                 else:
-                    leader[5] = leader[6] = 0.0
-            sample_update(
-                controller,
-                own,
-                leader,
-                fleet.offsets[i, 0],
-                fleet.offsets[i, 1],
-                rho[i],
-                theta_hat[i],
-                loop.nominal[i],
-                fleet.gains[i],
-                loop.b[i],
-                fleet.b_inverse[i],
-                fleet.velocity_map[i],
-                fleet.velocity_map_inverse[i],
-                p,
-                p_dot,
-                fleet.f_threshold,
-                fleet.rho_mode,
-                period,
-                loop.torque_limit,
-                loop.adaptation,
-                loop.low,
-                loop.high,
-                out,
-            )
+                    a_v = a_w = 0.0
+                leader = Leader(msg[1], msg[2], msg[3], msg[4], msg[5], a_v, a_w)
+                forwarded_v, forwarded_w = msg[8], msg[9]
+            own = Follower(
+                x_m, y_m, theta_m, v_m, w_m, rho[i], theta_hat[i, 0], theta_hat[i, 1], theta_hat[i, 2]
+            )  # fmt: skip
+            excitation = Excitation(forwarded_v, forwarded_w, excitation_p, excitation_p_dot)
+            nominal, sampling = _nominal_constants(fleet, loop, i), _robot_sampling(fleet, loop, i)
+            out = sample_law(controller, settings, own, leader, excitation, nominal, sampling)
             h = held[i]
-            h[0], h[1] = out[OUT_TAU], out[OUT_TAU + 1]
-            h[2], h[3], h[4], h[5] = rho[i], theta_hat[i, 0], theta_hat[i, 1], theta_hat[i, 2]
-            h[6], h[7] = out[OUT_ETA_STAR], out[OUT_ETA_STAR + 1]
+            h[HELD_TAU], h[HELD_TAU + 1], h[HELD_RHO] = out.tau1, out.tau2, rho[i]
+            for j in range(3):
+                h[HELD_THETA_HAT + j] = theta_hat[i, j]
+            h[HELD_ETA_STAR], h[HELD_ETA_STAR + 1] = out.law.v_star, out.law.omega_star
             if record_trace:
                 tr = trace[k, i]
                 tr[0] = stamp
-                for j in range(PLANT_STRIDE):
-                    tr[1 + j] = own[j]
-                tr[6], tr[7], tr[8] = out[OUT_TAU], out[OUT_TAU + 1], rho[i]
+                tr[1], tr[2], tr[3], tr[4], tr[5] = x_m, y_m, theta_m, v_m, w_m
+                tr[6], tr[7], tr[8] = out.tau1, out.tau2, rho[i]
                 tr[9], tr[10], tr[11] = theta_hat[i, 0], theta_hat[i, 1], theta_hat[i, 2]
                 tr[12] = 1.0 if lost else 0.0
-                tr[13], tr[14] = out[OUT_COMMAND], out[OUT_COMMAND + 1]
-            command[i, 0], command[i, 1] = out[OUT_COMMAND], out[OUT_COMMAND + 1]
+                tr[13], tr[14] = out.command1, out.command2
+            command[i, 0], command[i, 1] = out.command1, out.command2
             slot = ring[i, k % slots]
             slot[0] = t
-            slot[1], slot[2], slot[3] = own[0], own[1], own[2]
+            slot[1], slot[2], slot[3] = x_m, y_m, theta_m
             if controller == KINEMATIC:
-                slot[4], slot[5] = out[OUT_COMMAND], out[OUT_COMMAND + 1]
-                y[base + 3], y[base + 4] = out[OUT_COMMAND], out[OUT_COMMAND + 1]
+                slot[4], slot[5] = out.command1, out.command2
+                y[base + 3], y[base + 4] = out.command1, out.command2
             else:
-                slot[4], slot[5] = own[3], own[4]
-            slot[6], slot[7] = out[OUT_ACCEL], out[OUT_ACCEL + 1]
-            slot[8], slot[9] = leader[7], leader[8]  # forwarded to this robot's followers
+                slot[4], slot[5] = v_m, w_m
+            slot[6], slot[7] = out.accel_v, out.accel_w
+            slot[8], slot[9] = forwarded_v, forwarded_w  # forwarded to this robot's followers
             if k == 0:
                 first[i, :] = slot
-            rho[i] = out[OUT_RHO_NEXT]
+            rho[i] = out.rho_next
             if controller == ADAPTIVE:
-                for j in range(3):
-                    theta_hat[i, j] = out[OUT_THETA_HAT_NEXT + j]
+                theta_hat[i, 0], theta_hat[i, 1], theta_hat[i, 2] = out.m1_hat_next, out.m2_hat_next, out.c_hat_next
             next_k[i] = k + 1
-            checks = (rho[i], theta_hat[i, 0], theta_hat[i, 1], theta_hat[i, 2], h[0], h[1])
+            checks = (rho[i], theta_hat[i, 0], theta_hat[i, 1], theta_hat[i, 2], h[HELD_TAU], h[HELD_TAU + 1])
             for j in range(len(checks)):
                 if (controller == ADAPTIVE or j == 0 or j > 3) and _bad(checks[j], loop.bound):
-                    return DIVERGED, t, i, PLANT_STRIDE + j
+                    return DIVERGED, PLANT_FINISHED, t, i, PLANT_STRIDE + j
 
-        # The plant moves to the next sample of any robot under the held commands.
+        # The plant moves to the next sample of any robot under the held commands. An output time
+        # within the tolerance of the next sample (57.4 against 1148 * 0.05) is that sample's: it
+        # is recorded after the sample, with the new held commands.
         t_next = t_end
         for i in range(n):
             if next_k[i] < totals[i]:
                 t_next = min(t_next, next_k[i] * loop.periods[i])
-        substeps = max(1, int(np.ceil((t_next - t) / SUBSTEP - 1e-9)))
-        step = (t_next - t) / substeps
-        for s in range(substeps):
-            a = t + s * step
-            # an output time within the tolerance of the next sample (57.4 against 1148 * 0.05) is that
-            # sample's: it is recorded after the sample, with the new held commands
-            while cursor[0] < t_out.size and t_out[cursor[0]] < a + step and t_out[cursor[0]] < t_next - tolerance:
-                o = cursor[0]
-                _rk4(a, y, max(t_out[o] - a, 0.0), fleet, controller, command, k1, k2, k3, k4, work, y_part)
-                states_out[o, :] = y_part
-                held_out[o, :, :] = held
-                cursor[0] += 1
-            _rk4(a, y, step, fleet, controller, command, k1, k2, k3, k4, work, y_new)
-            y[:] = y_new
+        stop = cursor[0]
+        while stop < t_out.size and t_out[stop] < t_next - tolerance:
+            stop += 1
+        first_out = cursor[0]
+        if loop.plant_method == PLANT_DOP853:
+            ended = advance(
+                controller, PLANT, fleet, command, y, f, t, 0.0, t_next, t_out[:stop], cursor[0], tolerances,
+                states_out, counts[0], counts[1], counts[2],
+            )  # fmt: skip
+            cursor[0], counts[0], counts[1], counts[2] = ended.samples, ended.nfev, ended.accepted, ended.rejected
+            if ended.status != PLANT_FINISHED:
+                for o in range(first_out, cursor[0]):
+                    held_out[o, :, :] = held
+                clock[0] = ended.t_stop
+                j = ended.bad_component
+                if j < 0:  # the step size fell below the smallest one, or too many steps
+                    return DIVERGED, ended.status, ended.t_stop, -1, -1
+                robot = -1 if j < REFERENCE_SIZE else (j - REFERENCE_SIZE) // PLANT_STRIDE
+                field = j if j < REFERENCE_SIZE else (j - REFERENCE_SIZE) % PLANT_STRIDE
+                return DIVERGED, ended.status, ended.t_stop, robot, field
+        else:
+            substeps = max(1, int(np.ceil((t_next - t) / loop.substep - 1e-9)))
+            step = (t_next - t) / substeps
+            for s in range(substeps):
+                a = t + s * step
+                while cursor[0] < stop and t_out[cursor[0]] < a + step:
+                    o = cursor[0]
+                    _rk4(controller, fleet, a, y, max(t_out[o] - a, 0.0), command, stack, known, table, k1, k2, k3, k4,
+                         work, y_new)  # fmt: skip
+                    states_out[o, :] = y_new
+                    cursor[0] += 1
+                _rk4(controller, fleet, a, y, step, command, stack, known, table, k1, k2, k3, k4, work, y_new)
+                y[:] = y_new
+            counts[0] += 4 * substeps
+            counts[1] += substeps
+        for o in range(first_out, cursor[0]):
+            held_out[o, :, :] = held
         clock[0] = t_next
         for j in range(y.size):
             if _bad(y[j], loop.bound):
                 robot = -1 if j < REFERENCE_SIZE else (j - REFERENCE_SIZE) // PLANT_STRIDE
                 field = j if j < REFERENCE_SIZE else (j - REFERENCE_SIZE) % PLANT_STRIDE
-                return DIVERGED, t_next, robot, field
+                return DIVERGED, PLANT_FINISHED, t_next, robot, field
+
+
+def reference_poses(scenario: Scenario, times: np.ndarray) -> np.ndarray:
+    """The reference vehicle's pose (4) at ``times`` (T, 3), integrated by DOP853 at the scenario's
+    tolerances from its start: the sampled loop's own plant with no robot in it."""
+    fleet = fleet_arrays(scenario)
+    alone = fleet._replace(parents=np.empty(0, dtype=fleet.parents.dtype), order=np.empty(0, dtype=fleet.order.dtype))
+    times = np.ascontiguousarray(times, dtype=float)
+    poses = np.empty((times.size, REFERENCE_SIZE))
+    y0 = np.array(scenario.reference.start, dtype=float)
+    solver = scenario.solver
+    tolerances = Tolerances(float(solver.rtol), float(solver.atol), np.inf, int(solver.max_steps))
+    ended = _reference_plant(alone, y0, float(times[-1]) if times.size else 0.0, times, tolerances, poses)
+    if ended.status != PLANT_FINISHED or ended.samples != times.size:
+        raise ValueError(
+            f"the reference vehicle could not be integrated (status {ended.status} at t = {ended.t_stop:g})"
+        )
+    return poses
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _reference_plant(fleet, y0, t_end, t_out, tolerances, poses):
+    y, f = y0.copy(), np.empty(y0.size)
+    return advance(
+        KINEMATIC, PLANT, fleet, np.empty((0, 2)), y, f, 0.0, 0.0, t_end, t_out, 0, tolerances, poses, 0, 0, 0
+    )
 
 
 def noise_streams(scenario: Scenario) -> list[tuple[np.random.Generator, np.random.Generator]]:
@@ -406,6 +453,7 @@ def run_loop(scenario: Scenario, record_trace: bool = False) -> SampledRun:
     next_k = np.zeros(n, dtype=np.int64)
     base_k = np.zeros(n, dtype=np.int64)
     clock = np.zeros(1)
+    counts = np.zeros(3, dtype=np.int64)
     trace = np.full((int(totals.max()) if record_trace else 0, n, TRACE_COLUMNS), np.nan)
     noise_std = settings.noise
     scale = np.array([noise_std.position_std] * 2 + [noise_std.heading_std] + [noise_std.velocity_std] * 2)
@@ -423,10 +471,11 @@ def run_loop(scenario: Scenario, record_trace: bool = False) -> SampledRun:
                 noise[: rows[i], i, :] = noise_rng.standard_normal((rows[i], PLANT_STRIDE)) * scale
             if loop.loss > 0.0:
                 uniform[: rows[i], i] = loss_rng.random(rows[i])
-        status, t_stop, bad_robot, bad_field = run_samples(
+        status, plant_status, t_stop, bad_robot, bad_field = run_samples(
+            fleet.controller,
             fleet, loop, totals, next_k, base_k, clock, float(scenario.duration), y, rho, theta_hat, command,
             held, ring, first, received, previous, count, noise, uniform, t_out, cursor, states_out, held_out,
-            trace, record_trace,
+            trace, record_trace, counts,
         )  # fmt: skip
         if status != CHUNK_DONE:
             break
@@ -458,6 +507,8 @@ def run_loop(scenario: Scenario, record_trace: bool = False) -> SampledRun:
         bad_robot=int(bad_robot),
         bad_field=field,
         samples=samples,
+        plant_steps=(int(counts[0]), int(counts[1]), int(counts[2])),
+        plant_status=int(plant_status),
         trace=trace[: int(next_k.max())] if record_trace else None,
         wall_s=wall,
     )
@@ -483,6 +534,9 @@ def failure_message(scenario: Scenario, run: SampledRun) -> str:
     """One line saying when and where the sampled loop diverged."""
     if run.status == FINISHED:
         return ""
+    if run.bad_field == "":
+        why = "too many steps" if run.plant_status == TOO_MANY_STEPS else "its step fell below the smallest allowed"
+        return f"the plant's DOP853 failed at t = {run.t_stop:.6g} s between two samples: {why}"
     if run.bad_robot < 0:
         where = f"the reference's {run.bad_field}"
     else:
@@ -494,6 +548,13 @@ def failure_message(scenario: Scenario, run: SampledRun) -> str:
     return (
         f"diverged at t = {run.t_stop:.6g} s (sampled loop at {rate:g} Hz): {where} is not finite or exceeds {bound:g}"
     )
+
+
+def plant_method(scenario: Scenario) -> str:
+    """How the plant is integrated between samples, in words (``meta.solver.method``)."""
+    if scenario.robot_loop.plant_integrator == "rk4":
+        return f"RK4, substeps <= {SUBSTEP:g} s between samples"
+    return f"DOP853 between samples (rtol {scenario.solver.rtol:g}, atol {scenario.solver.atol:g})"
 
 
 def robot_loop_meta(scenario: Scenario) -> dict:
@@ -513,6 +574,7 @@ def robot_loop_meta(scenario: Scenario) -> dict:
         },
         "estimate_bounds": None if loop.estimate_bounds is None else [list(pair) for pair in loop.estimate_bounds],
         "adaptation": loop.adaptation,
+        "plant_integrator": loop.plant_integrator,
         "nominal_params": [list(robot.nominal_params.as_array()) for robot in scenario.robots],
         "robot_rates_hz": [robot.rate_hz or loop.rate_hz for robot in scenario.robots],
     }
@@ -550,11 +612,13 @@ def plant_result(
         theta=blocks[:, :, 2].copy(),
         v=blocks[:, :, 3].copy(),
         omega=blocks[:, :, 4].copy(),
-        rho=held[:, :, 2].copy(),
+        rho=held[:, :, HELD_RHO].copy(),
         e=true_errors(states, scenario.tree.parents, np.array([r.offset for r in scenario.robots], dtype=float)),
-        eta_tilde=blocks[:, :, 3:5] - held[:, :, 6:8],
-        tau=held[:, :, 0:2].copy(),
-        theta_hat=held[:, :, 3:6].copy() if adaptive else np.full((times.size, n, 3), np.nan),
+        eta_tilde=blocks[:, :, 3:5] - held[:, :, HELD_ETA_STAR : HELD_ETA_STAR + 2],
+        tau=held[:, :, HELD_TAU : HELD_TAU + 2].copy(),
+        theta_hat=held[:, :, HELD_THETA_HAT : HELD_THETA_HAT + 3].copy()
+        if adaptive
+        else np.full((times.size, n, 3), np.nan),
         reference=reference,
         params=np.array([robot.params.as_array() for robot in scenario.robots], dtype=float),
         status=status,
@@ -577,10 +641,14 @@ def sampled_result(scenario: Scenario, run: SampledRun) -> Result:
         message=failure_message(scenario, run),
         solver={
             "engine": "sampled",
-            "method": f"RK4, substeps <= {SUBSTEP:g} s between samples",
+            "method": plant_method(scenario),
+            "plant_integrator": scenario.robot_loop.plant_integrator,
             "rtol": scenario.solver.rtol,
             "atol": scenario.solver.atol,
             "samples": int(run.samples),
+            "nfev": run.plant_steps[0],
+            "accepted_steps": run.plant_steps[1],
+            "rejected_steps": run.plant_steps[2],
             "wall_s": float(run.wall_s),
         },
     )

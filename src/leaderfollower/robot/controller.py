@@ -6,8 +6,8 @@
     tau = ctrl.step(t, own=RobotState(x, y, theta, v, omega), leader=LeaderMessage(...))
     publish(ctrl.message())  # what this robot sends its own followers
 
-Every call runs the discrete-time law of :mod:`leaderfollower.core.discrete` (the compiled laws of
-:mod:`leaderfollower.core.control`, the same code the simulator's sampled-data loop calls); the
+Every call runs the discrete-time law of :mod:`leaderfollower.core.discrete` (the closed loop of
+:func:`leaderfollower.core.law.robot_law`, the same code the simulator's engines call); the
 object only keeps the controller's own state (``ρ`` and, for the adaptive law, ``Θ̂``) and the last
 leader messages. It imports NumPy, Numba and the package's ``core`` and ``signals`` only: no
 Matplotlib, no SciPy integrator, no scenario files, so a ROS 2 node or a microcontroller bridge can
@@ -23,18 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from leaderfollower.core.discrete import (
-    ADAPTATION_CODES,
-    OUT_ACCEL,
-    OUT_COLUMNS,
-    OUT_COMMAND,
-    OUT_E,
-    OUT_ETA_STAR,
-    OUT_RHO_NEXT,
-    OUT_TAU,
-    OUT_THETA_HAT_NEXT,
-    sample_update,
-)
+from leaderfollower.core.discrete import ADAPTATION_CODES, SampleOutput, Sampling, sample_update
+from leaderfollower.core.law import Excitation, Follower, LawSettings, Leader, RobotConstants
 from leaderfollower.core.layout import ADAPTIVE, CONTROLLER_CODES, KINEMATIC, RHO_MODE_CODES
 from leaderfollower.signals.expressions import compile_expression, evaluate_bank, pack_signals
 
@@ -152,8 +142,20 @@ class FormationController:
         self.rho = float(rho0)
         self.theta_hat = _numbers(estimate0, PARAM_NAMES, "estimate0") if self.code == ADAPTIVE else None
         self._received: list[LeaderMessage] = []  # the last two distinct messages, oldest first
-        self._out = np.zeros(OUT_COLUMNS)
+        self._out: SampleOutput | None = None
         self._last: tuple[float, RobotState] | None = None
+        self._settings = LawSettings(
+            self.rho_mode, self.f_threshold, bool(np.array_equal(self.velocity_map, np.eye(2)))
+        )
+        flat = lambda matrix: tuple(float(value) for value in np.ravel(matrix))  # noqa: E731
+        self._constants = RobotConstants(
+            *(float(value) for value in (*self.offset, *self.gains, *self.params)),
+            flat(self.velocity_map_inverse), flat(self.velocity_map),
+        )  # fmt: skip
+        self._sampling = Sampling(
+            self.period, self.torque_limit, self.adaptation, flat(self.low), flat(self.high), flat(self.b),
+            flat(self.b_inverse),
+        )  # fmt: skip
 
     @classmethod
     def from_scenario(cls, scenario: Any, name: str, rate_hz: float | None = None) -> FormationController:
@@ -195,8 +197,9 @@ class FormationController:
             **settings,
         )
 
-    def _leader_row(self, leader: LeaderMessage) -> np.ndarray:
-        """``(x_l, y_l, θ_l, v_l, ω_l, v̇_l, ω̇_l, v_r, ω_r)`` from the newest message and the one before."""
+    def _leader(self, leader: LeaderMessage) -> Leader:
+        """The leader as the law takes it, from the newest message and the one before (and the
+        reference's velocity it forwards, kept for this robot's own message)."""
         if not self._received or leader.t != self._received[-1].t:
             self._received = [*self._received[-1:], leader]
         if self.leader_acceleration == "message" and leader.v_dot is not None and leader.omega_dot is not None:
@@ -211,58 +214,44 @@ class FormationController:
             (leader.v, leader.omega) if leader.v_r is None or leader.omega_r is None else (leader.v_r, leader.omega_r)
         )
         self._forwarded = (float(forwarded[0]), float(forwarded[1]))
-        return np.array([leader.x, leader.y, leader.theta, leader.v, leader.omega, v_dot, omega_dot, *forwarded])
+        return Leader(*(float(value) for value in (leader.x, leader.y, leader.theta, leader.v, leader.omega)),
+                      float(v_dot), float(omega_dot))  # fmt: skip
 
     def step(self, t: float, own: RobotState, leader: LeaderMessage) -> tuple[float, float]:
         """One sample at time ``t``: the wheel torques ``(τ1, τ2)`` to hold until the next sample
         (clipped to the torque limit), or for the kinematic controller the velocity command
         ``(v*, ω*)``. Updates ``ρ`` and ``Θ̂`` for the next sample."""
         p, p_dot = evaluate_bank(self._p, 0, float(t))
-        own_row = np.array([own.x, own.y, own.theta, own.v, own.omega], dtype=float)
         theta_hat = self.theta_hat if self.theta_hat is not None else np.zeros(3)
-        out = self._out
-        sample_update(
-            self.code,
-            own_row,
-            self._leader_row(leader),
-            float(self.offset[0]),
-            float(self.offset[1]),
-            self.rho,
-            theta_hat,
-            self.params,
-            self.gains,
-            self.b,
-            self.b_inverse,
-            self.velocity_map,
-            self.velocity_map_inverse,
-            float(p),
-            float(p_dot),
-            self.f_threshold,
-            self.rho_mode,
-            self.period,
-            self.torque_limit,
-            self.adaptation,
-            self.low,
-            self.high,
-            out,
-        )
-        self.rho = float(out[OUT_RHO_NEXT])
+        state = Follower(*(float(value) for value in (own.x, own.y, own.theta, own.v, own.omega, self.rho, *theta_hat)))
+        leader_now = self._leader(leader)
+        excitation = Excitation(*self._forwarded, float(p), float(p_dot))
+        out = sample_update(self.code, self._settings, state, leader_now, excitation, self._constants, self._sampling)
+        self._out = out
+        self.rho = float(out.rho_next)
         if self.theta_hat is not None:
-            self.theta_hat = out[OUT_THETA_HAT_NEXT : OUT_THETA_HAT_NEXT + 3].copy()
+            self.theta_hat = np.array([out.m1_hat_next, out.m2_hat_next, out.c_hat_next])
         self._last = (float(t), own)
         if self.code == KINEMATIC:
-            return float(out[OUT_COMMAND]), float(out[OUT_COMMAND + 1])
-        return float(out[OUT_TAU]), float(out[OUT_TAU + 1])
+            return float(out.command1), float(out.command2)
+        return float(out.tau1), float(out.tau2)
+
+    def _output(self) -> SampleOutput:
+        if self._out is None:
+            raise RuntimeError("call step() first")
+        return self._out
 
     @property
     def error(self) -> tuple[float, float, float]:
         """``(e_θ, e_x, e_y)`` (5) at the last sample."""
-        return float(self._out[OUT_E]), float(self._out[OUT_E + 1]), float(self._out[OUT_E + 2])
+        law = self._output().law
+        return float(law.e_theta), float(law.e_x), float(law.e_y)
 
     @property
     def virtual_velocities(self) -> tuple[float, float]:
         """``(v*, ω*)`` (10) at the last sample."""
-        return float(self._out[OUT_ETA_STAR]), float(self._out[OUT_ETA_STAR + 1])
+        law = self._output().law
+        return float(law.v_star), float(law.omega_star)
 
     def message(self) -> LeaderMessage:
         """The message this robot sends its followers after its last :meth:`step`: its measured
@@ -272,7 +261,7 @@ class FormationController:
             raise RuntimeError("message(): call step() first")
         t, own = self._last
         v, omega = (own.v, own.omega) if self.code != KINEMATIC else self.virtual_velocities
+        out = self._output()
         return LeaderMessage(
-            t, own.x, own.y, own.theta, v, omega, float(self._out[OUT_ACCEL]), float(self._out[OUT_ACCEL + 1]),
-            *self._forwarded,
+            t, own.x, own.y, own.theta, v, omega, float(out.accel_v), float(out.accel_w), *self._forwarded
         )  # fmt: skip

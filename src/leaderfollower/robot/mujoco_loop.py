@@ -7,8 +7,8 @@ rate_hz`` (100 Hz when the scenario has no ``[robot_loop]``): at each sample ``t
 robot reads its pose from MuJoCo and its ``(v, ω) = T (ω_R, ω_L)`` from its wheels' hinge speeds
 (its odometry), takes its leader's message of the same sample (leaders first, as in
 :mod:`leaderfollower.engine.sampled`; a robot behind the reference computes the reference on
-board), and its wheel torques are held by MuJoCo's motors until ``t_{k+1}``. The reference vehicle
-is integrated alongside by classical Runge-Kutta on MuJoCo's own time step.
+board), and its wheel torques are held by MuJoCo's motors until ``t_{k+1}``. The reference vehicle's
+poses at the samples are the sampled loop's (:func:`leaderfollower.engine.sampled.reference_poses`).
 
 The result follows the ``results.npz`` contract of the sampled loop (plant states at the output
 times, with the platforms' true velocities; the torques, ``ρ`` and ``Θ̂`` in effect; ``e`` from the
@@ -28,9 +28,17 @@ from typing import NamedTuple
 
 import numpy as np
 
-from leaderfollower.core.layout import REFERENCE_SIZE
+from leaderfollower.core.layout import PLANT_STRIDE, REFERENCE_SIZE
 from leaderfollower.engine.results import Result
-from leaderfollower.engine.sampled import PLANT_STRIDE, plant_result
+from leaderfollower.engine.sampled import (
+    HELD_COLUMNS,
+    HELD_ETA_STAR,
+    HELD_RHO,
+    HELD_TAU,
+    HELD_THETA_HAT,
+    plant_result,
+    reference_poses,
+)
 from leaderfollower.errors import ScenarioError
 from leaderfollower.robot import mujoco_model
 from leaderfollower.robot.controller import FormationController, LeaderMessage, RobotState
@@ -128,16 +136,15 @@ def run_mujoco(
     recorded = samples // stride + 1
     times = np.arange(recorded) * stride * period
     states = np.full((recorded, REFERENCE_SIZE + PLANT_STRIDE * n), np.nan)
-    held = np.full((recorded, n, 8), np.nan)  # τ (2), ρ_k, Θ̂_k (3), v*_k, ω*_k as in engine.sampled
+    held = np.full((recorded, n, HELD_COLUMNS), np.nan)
     violation = np.zeros(n)
     first_slip = np.full(n, np.nan)
     frame_times, frames = [], []
 
-    # The reference vehicle: v_r, ω_r (and rates) at every substep's start and middle of the coming
-    # period (evaluated one period at a time: bounded memory), RK4 in between.
-    bank = signal_bank(scenario.reference, scenario.excitation.p)
-    offsets = np.arange(2 * substeps + 1) * (timestep / 2.0)
-    reference = np.array(scenario.reference.start, dtype=float)
+    # The reference vehicle at every sample: its pose, its velocities and their rates.
+    sample_times = np.arange(samples + 1) * period
+    reference_pose = reference_poses(scenario, sample_times)
+    reference_signals = evaluate_signals(signal_bank(scenario.reference, scenario.excitation.p), sample_times)
     headings = np.array([robot.initial.theta for robot in robots], dtype=float)
     order = [int(i) for i in scenario.tree.order]
     parents = scenario.tree.parents
@@ -146,9 +153,9 @@ def run_mujoco(
     started = time.perf_counter()
     last = samples
     for k in range(samples + 1):
-        t = k * period
-        signals = evaluate_signals(bank, t + offsets)
-        v_ref, w_ref, v_ref_dot, w_ref_dot = signals[:, 0, 0], signals[:, 1, 0], signals[:, 0, 1], signals[:, 1, 1]
+        t = sample_times[k]
+        reference = reference_pose[k]
+        (v_ref, v_ref_dot), (w_ref, w_ref_dot) = reference_signals[k, 0], reference_signals[k, 1]
         readings = []
         for i, (handle, physical) in enumerate(zip(handles, physicals, strict=True)):
             reading = mujoco_model.read_robot(model, data, handle, physical)
@@ -174,9 +181,7 @@ def run_mujoco(
             v, omega = mujoco_model.body_velocities(physical, reading.omega_right, reading.omega_left)
             own = RobotState(reading.x, reading.y, headings[i], v, omega)
             if parents[i] < 0:
-                leader = LeaderMessage(
-                    t, reference[0], reference[1], reference[2], v_ref[0], w_ref[0], v_ref_dot[0], w_ref_dot[0]
-                )
+                leader = LeaderMessage(t, *reference, v_ref, w_ref, v_ref_dot, w_ref_dot)
             else:
                 leader = messages[parents[i]]
             controller = controllers[i]
@@ -185,10 +190,10 @@ def run_mujoco(
             messages[i] = controller.message()
             if k % stride == 0:
                 row = held[k // stride, i]
-                row[0:2] = torques[i]
-                row[2] = rho
-                row[3:6] = theta_hat if theta_hat is not None else np.nan
-                row[6:8] = controller.virtual_velocities
+                row[HELD_TAU : HELD_TAU + 2] = torques[i]
+                row[HELD_RHO] = rho
+                row[HELD_THETA_HAT : HELD_THETA_HAT + 3] = theta_hat if theta_hat is not None else np.nan
+                row[HELD_ETA_STAR : HELD_ETA_STAR + 2] = controller.virtual_velocities
         if k % stride == 0:
             y = states[k // stride]
             y[:REFERENCE_SIZE] = reference
@@ -202,9 +207,8 @@ def run_mujoco(
             break
         for handle, (tau_right, tau_left) in zip(handles, torques, strict=True):
             mujoco_model.set_torques(data, handle, tau_right, tau_left)
-        for s in range(substeps):
+        for _ in range(substeps):
             mujoco.mj_step(model, data)
-            reference = _rk4_reference(reference, timestep, v_ref, w_ref, 2 * s)
         if progress is not None and k % 100 == 0:
             progress(t)
     wall = time.perf_counter() - started
@@ -245,19 +249,6 @@ def run_mujoco(
         free_joint_addresses=tuple(handle.qpos for handle in handles),
         names=tuple(scenario.names),
     )
-
-
-def _rk4_reference(pose: np.ndarray, h: float, v: np.ndarray, w: np.ndarray, g: int) -> np.ndarray:
-    """One RK4 step of the reference vehicle (4) from the grid point ``g`` (start) to ``g + 2`` (end)."""
-
-    def rates(y: np.ndarray, j: int) -> np.ndarray:
-        return np.array([v[j] * math.cos(y[2]), v[j] * math.sin(y[2]), w[j]])
-
-    k1 = rates(pose, g)
-    k2 = rates(pose + 0.5 * h * k1, g + 1)
-    k3 = rates(pose + 0.5 * h * k2, g + 1)
-    k4 = rates(pose + h * k3, g + 2)
-    return pose + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
 def _result(

@@ -97,6 +97,7 @@ ROBOT_LOOP_KEYS = (
     "noise",
     "estimate_bounds",
     "adaptation",
+    "plant_integrator",
 )
 NOISE_KEYS = ("seed", "position_std", "heading_std", "velocity_std")
 INITIAL_KEYS = ("x", "y", "theta", "v", "omega")
@@ -623,7 +624,7 @@ def _robot_loop(data: Mapping[str, Any]) -> RobotLoop | None:
     values: dict[str, Any] = {}
     for key, item in table.items():
         path = f"robot_loop.{key}"
-        if key in ("leader_acceleration", "adaptation"):
+        if key in ("leader_acceleration", "adaptation", "plant_integrator"):
             values[key] = _string(item, path)
         elif key == "delay_samples":
             values[key] = _whole(item, path)

@@ -433,6 +433,9 @@ class MonteCarlo:
 
 LEADER_ACCELERATIONS = ("message", "estimate")
 ADAPTATIONS = ("euler", "normalized")
+PLANT_INTEGRATORS = ("dop853", "rk4")
+"""How the sampled loop integrates the plant between samples: the project's DOP853 at the
+scenario's ``[solver]`` tolerances (the default), or classical Runge-Kutta on fixed substeps."""
 
 
 @dataclass(frozen=True)
@@ -456,7 +459,8 @@ class RobotLoop:
     """The sampled-data loop of a real robot (docs/robot-loop.md): every controller runs at
     ``rate_hz`` with zero-order-hold torques, optional torque limit, leader messages that may be
     late (``delay_samples``) or lost (``loss``), odometry noise, and for the adaptive law an
-    optional projection box ``estimate_bounds`` ((low, high) for m1, m2, c) and adaptation step."""
+    optional projection box ``estimate_bounds`` ((low, high) for m1, m2, c) and adaptation step;
+    ``plant_integrator`` says how the plant is integrated between samples (PLANT_INTEGRATORS)."""
 
     rate_hz: float = 100.0
     torque_limit: float | None = None
@@ -466,9 +470,14 @@ class RobotLoop:
     noise: Noise = field(default_factory=Noise)
     estimate_bounds: tuple[Vector2, Vector2, Vector2] | None = None
     adaptation: str = "euler"
+    plant_integrator: str = "dop853"
 
     def __post_init__(self) -> None:
         _set(self, "rate_hz", _positive("rate_hz", self.rate_hz))
+        if self.plant_integrator not in PLANT_INTEGRATORS:
+            raise ScenarioError(
+                "plant_integrator", f"expected one of {', '.join(PLANT_INTEGRATORS)}, got {self.plant_integrator!r}"
+            )
         if self.torque_limit is not None:
             _set(self, "torque_limit", _positive("torque_limit", self.torque_limit))
         if self.leader_acceleration not in LEADER_ACCELERATIONS:
