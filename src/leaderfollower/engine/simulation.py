@@ -8,6 +8,7 @@ stops being finite or grows past ``solver.divergence_bound``.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -24,7 +25,7 @@ from leaderfollower.core.closedloop import (
     vector_field,
 )
 from leaderfollower.core.layout import REFERENCE_FIELDS, REFERENCE_SIZE, StateLayout
-from leaderfollower.engine import dop853
+from leaderfollower.engine import capabilities, dop853
 from leaderfollower.engine.fleet import fleet_arrays, initial_state, state_layout
 from leaderfollower.engine.results import Result
 from leaderfollower.scenario.types import Scenario, Solver
@@ -121,13 +122,17 @@ def simulate(scenario: Scenario, engine: str | None = None) -> Result:
     ``engine`` overrides ``scenario.solver.engine``. A run that diverges or whose step size
     underflows returns what was computed up to then, with ``status`` and ``message`` saying why.
     """
-    if scenario.robot_loop is not None:  # the sampled-data loop of a real robot (engine/sampled.py)
-        from leaderfollower.engine.sampled import simulate_sampled  # noqa: PLC0415
-
-        return simulate_sampled(scenario)
     engine = engine or scenario.solver.engine
     if engine not in ENGINES:
         raise ValueError(f"unknown engine {engine!r} (expected one of {', '.join(ENGINES)})")
+    if engine != scenario.solver.engine:
+        scenario = dataclasses.replace(scenario, solver=dataclasses.replace(scenario.solver, engine=engine))
+    if scenario.robot_loop is not None:  # the sampled-data loop of a real robot (engine/sampled.py)
+        capabilities.check("sampled", scenario)
+        from leaderfollower.engine.sampled import simulate_sampled  # noqa: PLC0415
+
+        return simulate_sampled(scenario)
+    capabilities.check(engine, scenario)
     fleet = fleet_arrays(scenario)
     trajectory = ENGINES[engine](fleet, initial_state(scenario), scenario.sample_times, scenario.solver)
     return build_result(scenario, fleet, trajectory, engine)

@@ -32,7 +32,7 @@ from tqdm import tqdm
 
 from leaderfollower.core.closedloop import TAU, E, signals_along
 from leaderfollower.core.layout import THETA, X, Y
-from leaderfollower.engine import dop853, ensemble
+from leaderfollower.engine import capabilities, dop853, ensemble
 from leaderfollower.engine.dop853 import FINISHED
 from leaderfollower.engine.fleet import fleet_arrays, initial_state, state_layout
 from leaderfollower.engine.outputs import StreamedFile, atomic_write, deferred_signals
@@ -352,10 +352,12 @@ class _RunContext:
     """What every run of a study shares (fleet arrays, layout, nominal state); ``row`` is
     thread-safe: each run gets its own signal workspace."""
 
-    def __init__(self, scenario: Scenario, spec: MonteCarlo, engine: str = "ensemble") -> None:
+    def __init__(
+        self, scenario: Scenario, spec: MonteCarlo, engine: str = "ensemble", notice: Callable[[str], None] = print
+    ) -> None:
         self.scenario = scenario
         self.spec = spec
-        self.engine = engine if ensemble_supports(scenario) else "compiled"
+        self.engine = capabilities.choose(scenario, study_engines(scenario, engine), notice)
         self.fleet = fleet_arrays(scenario)
         self.layout = state_layout(scenario)
         self.nominal = initial_state(scenario)
@@ -496,15 +498,12 @@ class _RunContext:
         return rows
 
 
-def ensemble_supports(scenario: Scenario) -> bool:
-    """Whether the ensemble engine can run this scenario's study: not SciPy's own DOP853 (the
-    validation route), not a sampled-data robot loop, and the paper's body coordinates (the lanes
-    carry their own copy of the vector field, written for ``η = (v, ω)``)."""
-    return (
-        scenario.solver.engine == "compiled"
-        and getattr(scenario, "robot_loop", None) is None
-        and scenario.model.coordinates == "body"
-    )
+def study_engines(scenario: Scenario, engine: str = "ensemble") -> list[str]:
+    """The engines a study of ``scenario`` asked to run on ``engine`` tries, in order: the ensemble
+    (when asked for), then the engine of one run (the sampled loop with a ``[robot_loop]``, else
+    ``[solver] engine``); see :func:`leaderfollower.engine.capabilities.choose`."""
+    one_run = "sampled" if scenario.robot_loop is not None else scenario.solver.engine
+    return ["ensemble", one_run] if engine == "ensemble" else [one_run]
 
 
 def montecarlo(
@@ -535,9 +534,9 @@ def montecarlo(
     ``interrupted=True`` and ``stop_signal`` the signal's number.
 
     ``engine`` is one of STUDY_ENGINES: ``ensemble`` (the default: runs side by side in SIMD lanes,
-    see :mod:`leaderfollower.engine.ensemble`; it falls back to one run at a time where it does not
-    apply, see :func:`ensemble_supports`) or ``compiled`` (one run at a time). Both take SciPy's
-    steps exactly and give the same rows to the last bit.
+    see :mod:`leaderfollower.engine.ensemble`; a scenario that uses a feature it does not implement
+    runs one run at a time, with one line on stderr saying so, see :func:`study_engines`) or
+    ``compiled`` (one run at a time). Both take SciPy's steps exactly and give the same rows.
 
     Returns a :class:`Study`: its ``rows`` (one dict per finished run, the columns of
     ``runs.csv``), ``summary()`` (the content of ``summary.json``), ``converged()`` and
@@ -569,7 +568,7 @@ def montecarlo(
 
     with deferred_signals(stop_signals, deliver=False) as received:
         try:
-            context = _RunContext(scenario, spec, engine)
+            context = _RunContext(scenario, spec, engine, lambda line: bar.write(f"leaderfollower: {line}", sys.stderr))
             if context.engine == "ensemble":
                 notice = (lambda line: bar.write(line, file=sys.stderr)) if progress else None
                 stopped = _run_on_queues(context, workers, record, received, notice)
@@ -606,12 +605,10 @@ POLL = 0.002
 """Seconds between two looks at a queue (its ended runs, the states to write ahead)."""
 LONGEST_FIRST = ("adaptive",)
 """Controllers whose runs the ensemble's lanes take in the order of their probed cost, longest
-first (:meth:`_RunContext.lane_order`), not in run order. A study cannot end before its
-slowest run, and the adaptive loop's runs differ by 100x in steps: taken in run order, the slowest
-of benchmark 9's study (run 138 of 200) started late and ended alone, the other core idle for
-1.8 s of about 4. Taken longest first, the long runs start at once and the short ones fill the
-lanes at the end: about 10 % faster (docs/performance.md). The kinematic and dynamic runs are
-alike in cost, and their studies were slower for the probe: they keep run order."""
+first (:meth:`_RunContext.lane_order`), not in run order. A study cannot end before its slowest
+run, and the adaptive loop's runs differ by 100x in steps: taken longest first, the long runs
+start at once and the short ones fill the lanes at the end (docs/performance.md). The kinematic
+and dynamic runs are alike in cost: they keep run order."""
 ORDER_BLOCK = 1024
 """Runs probed and ordered together (longest first): the order matters only near a queue's
 end, and a block's probe (about 50 us a run, adaptive) delays its first run by at most 0.05 s."""
@@ -621,7 +618,7 @@ shorter steps, more of them)."""
 COMPILE_NOTICE_AFTER = 5.0
 """Seconds the ensemble engine may take to start before the progress bar says why: loading its
 machine code from Numba's cache takes about a second, compiling it (its first use in an
-environment, or after the package's sources changed) about four minutes."""
+environment, or after the package's sources changed) minutes (docs/performance.md)."""
 COMPILE_NOTICE = (
     "leaderfollower: compiling the ensemble engine for this environment: a few minutes on its "
     "first use here (later studies load it from Numba's cache)"

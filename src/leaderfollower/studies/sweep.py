@@ -21,6 +21,7 @@ import itertools
 import json
 import math
 import os
+import sys
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,12 +29,13 @@ from typing import Any
 
 import numpy as np
 
+from leaderfollower.engine import capabilities
 from leaderfollower.engine.outputs import TEMP_PREFIX, TEMP_SUFFIX, atomic_write
 from leaderfollower.engine.results import write_json
 from leaderfollower.errors import InputError, ScenarioError
 from leaderfollower.scenario.toml import read_toml, scenario_from_dict
 from leaderfollower.scenario.types import MonteCarlo, Scenario
-from leaderfollower.studies.montecarlo import Study, _RunContext, study_columns
+from leaderfollower.studies.montecarlo import Study, _RunContext, study_columns, study_engines
 
 SAMPLINGS = ("grid", "latin", "sobol")
 SWEEP_KEYS = ("base", "name", "axes", "sampling", "montecarlo")
@@ -285,7 +287,7 @@ def run_chunk(data: Mapping[str, Any], base_dir: str, point: int, start: int, st
     """The rows of runs ``start .. stop - 1`` of one point (a Dask task: plain data in and out)."""
     scenario = build_point(data, base_dir, f"point {point}")
     spec = scenario.montecarlo
-    return _RunContext(scenario, spec).rows(range(start, stop))
+    return _RunContext(scenario, spec, notice=lambda line: None).rows(range(start, stop))  # the client said it
 
 
 def part_path(out: Path, chunk: int) -> Path:
@@ -371,6 +373,11 @@ def run_sweep(
         progress(sum(stop - start for c, _, start, stop in sweep.chunks(chunk) if c in done))
     data = {point: sweep.scenario_data(point) for point in {task[1] for task in tasks}}
     columns = {point: sweep.columns(sweep.scenario(point)) for point in data}
+    notices: set[str] = set()  # an engine a point moves to, said once for the sweep (not per chunk)
+    for point in sorted(data):
+        capabilities.choose(sweep.scenario(point), study_engines(sweep.scenario(point)), notices.add)
+    for line in sorted(notices):
+        print(f"leaderfollower: {line}", file=sys.stderr)
     futures, task_of = [], {}
     for chunk_id, point, start, stop in tasks:
         future = client.submit(
