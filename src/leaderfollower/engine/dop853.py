@@ -101,7 +101,7 @@ def _first_bad(y: np.ndarray, bound: float) -> int:
     return -1
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def advance(
     controller: int,
     system: int,
@@ -294,29 +294,73 @@ def advance(
         phase = _STEP
 
 
+# The closed loop's stepper, one compiled copy per controller (the controller a constant of each,
+# so the law's selects fold): the scalar engine's runs and the lanes' runs finishing alone.
+@njit(cache=True, nogil=True, error_model="numpy")
+def advance_kinematic(fleet, y, f, t, h_abs, t_end, t_out, sample, tolerances, states_out, nfev, accepted, rejected):
+    held = np.empty((0, 2))
+    return advance(KINEMATIC, FLEET, fleet, held, y, f, t, h_abs, t_end, t_out, sample, tolerances, states_out,
+                   nfev, accepted, rejected)  # fmt: skip
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def advance_dynamic(fleet, y, f, t, h_abs, t_end, t_out, sample, tolerances, states_out, nfev, accepted, rejected):
+    held = np.empty((0, 2))
+    return advance(DYNAMIC, FLEET, fleet, held, y, f, t, h_abs, t_end, t_out, sample, tolerances, states_out,
+                   nfev, accepted, rejected)  # fmt: skip
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def advance_adaptive(fleet, y, f, t, h_abs, t_end, t_out, sample, tolerances, states_out, nfev, accepted, rejected):
+    held = np.empty((0, 2))
+    return advance(ADAPTIVE, FLEET, fleet, held, y, f, t, h_abs, t_end, t_out, sample, tolerances, states_out,
+                   nfev, accepted, rejected)  # fmt: skip
+
+
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _integrate(controller, fleet, y0, t0, t_end, t_out, tolerances, states_out) -> Integration:
-    y, f, held = y0.copy(), np.empty(y0.size), np.empty((0, 2))
-    return advance(controller, FLEET, fleet, held, y, f, t0, 0.0, t_end, t_out, 0, tolerances, states_out, 0, 0, 0)
+def advance_fleet(controller, fleet, y, f, t, h_abs, t_end, t_out, sample, tolerances, states_out, nfev, accepted,
+                  rejected) -> Integration:  # fmt: skip
+    """:func:`advance` of the closed loop under ``controller`` (a value known only at run time)."""
+    if controller == KINEMATIC:
+        return advance_kinematic(fleet, y, f, t, h_abs, t_end, t_out, sample, tolerances, states_out, nfev,
+                                 accepted, rejected)  # fmt: skip
+    if controller == DYNAMIC:
+        return advance_dynamic(fleet, y, f, t, h_abs, t_end, t_out, sample, tolerances, states_out, nfev,
+                               accepted, rejected)  # fmt: skip
+    return advance_adaptive(fleet, y, f, t, h_abs, t_end, t_out, sample, tolerances, states_out, nfev, accepted,
+                            rejected)  # fmt: skip
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def integrate_kinematic(fleet, y0, t0, t_end, t_out, tolerances, states_out) -> Integration:
-    return _integrate(KINEMATIC, fleet, y0, t0, t_end, t_out, tolerances, states_out)
+    return advance_kinematic(fleet, y0.copy(), np.empty(y0.size), t0, 0.0, t_end, t_out, 0, tolerances, states_out,
+                             0, 0, 0)  # fmt: skip
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def integrate_dynamic(fleet, y0, t0, t_end, t_out, tolerances, states_out) -> Integration:
-    return _integrate(DYNAMIC, fleet, y0, t0, t_end, t_out, tolerances, states_out)
+    return advance_dynamic(fleet, y0.copy(), np.empty(y0.size), t0, 0.0, t_end, t_out, 0, tolerances, states_out,
+                           0, 0, 0)  # fmt: skip
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def integrate_adaptive(fleet, y0, t0, t_end, t_out, tolerances, states_out) -> Integration:
-    return _integrate(ADAPTIVE, fleet, y0, t0, t_end, t_out, tolerances, states_out)
+    return advance_adaptive(fleet, y0.copy(), np.empty(y0.size), t0, 0.0, t_end, t_out, 0, tolerances, states_out,
+                            0, 0, 0)  # fmt: skip
 
 
 KERNELS = {KINEMATIC: integrate_kinematic, DYNAMIC: integrate_dynamic, ADAPTIVE: integrate_adaptive}
 """The compiled integrator of each controller."""
+
+
+def prepare(fleet: FleetArrays, y0: np.ndarray, t_out: np.ndarray, states_out: np.ndarray) -> tuple[float, float]:
+    """Compile or load :func:`integrate`'s kernel for these arrays before it runs (so that its time
+    is the integration's alone): ``(compile_s, load_s)``, see :func:`leaderfollower.engine.warm.prepare`."""
+    from leaderfollower.engine.warm import prepare as prepare_kernel  # noqa: PLC0415
+
+    tolerances = Tolerances(1.0, 1.0, 1.0, 1)
+    y0 = np.ascontiguousarray(y0, dtype=float)
+    return prepare_kernel(KERNELS[fleet.controller], (fleet, y0, 0.0, 1.0, t_out, tolerances, states_out))
 
 
 def integrate(

@@ -17,7 +17,7 @@ from numba import njit, uint64
 from leaderfollower.core.closedloop import FleetArrays
 from leaderfollower.core.layout import ADAPTIVE, DYNAMIC, KINEMATIC
 from leaderfollower.engine._atomic import store_release
-from leaderfollower.engine.dop853 import FLEET, advance
+from leaderfollower.engine.dop853 import advance_fleet
 from leaderfollower.engine.lanes.claims import claim, exhausted, hand_over, take_handed
 from leaderfollower.engine.lanes.field import given_rhs, lanes_rhs
 from leaderfollower.engine.lanes.intrinsics import borrowed, cycle_counter
@@ -174,8 +174,8 @@ def finish_alone(controller, fleet, w, k, t_out, t_end, rtol, atol, bound, max_s
         f[j] = w.f[j * LANES + k]
     first = li[LI_SAMPLE, k]
     states = np.empty((t_out.size, n))
-    status, t_stop, bad, samples, nfev, accepted, rejected = advance(
-        controller, FLEET, fleet, np.empty((0, 2)), y, f, lf[LF_T, k], lf[LF_H_ABS, k], t_end, t_out, first,
+    status, t_stop, bad, samples, nfev, accepted, rejected = advance_fleet(
+        controller, fleet, y, f, lf[LF_T, k], lf[LF_H_ABS, k], t_end, t_out, first,
         Tolerances(rtol, atol, bound, max_steps), states, li[LI_NFEV, k], li[LI_ACCEPTED, k], li[LI_REJECTED, k],
     )  # fmt: skip
     record_states(controller, fleet, w, k, states, t_out, first, samples, tolerance, states_out)
