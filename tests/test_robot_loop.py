@@ -97,8 +97,9 @@ def test_the_compiled_loop_agrees_with_a_plain_implementation_on_a_random_tree(c
 def test_estimated_accelerations_down_a_chain_follow_an_accurate_plant(paper):
     """A 100 Hz adaptive chain whose followers estimate their leaders' accelerations by backward
     differences (divided by the 10 ms period, so every error of the plant's integration is
-    amplified down the chain): at the scenario's own rtol = 1e-8 the loop stays within 1e-5 of
-    the plain loop with an accurate plant, where fixed 5 ms RK4 substeps are 1e-4 or more away."""
+    amplified down the chain): at the scenario's own rtol = 1e-8 the loop follows the plain loop
+    with an accurate plant to rounding, where fixed 5 ms RK4 substeps leave an error that grows
+    from robot to robot (measured: 2.8e-9 at R1, 2.8e-8 at R4)."""
     scenario = with_loop(
         paper("paper-pe-adaptive"), duration=5.0, rate_hz=100.0, leader_acceleration="estimate",
         adaptation="normalized", estimate_bounds=BOUNDS,
@@ -109,8 +110,9 @@ def test_estimated_accelerations_down_a_chain_follow_an_accurate_plant(paper):
     trace = run_loop(scenario, record_trace=True).trace
     assert trace.shape[0] == accurate["t"].size == 500
     error = np.abs(trace[:, :, MEASURED : MEASURED + 5] - accurate["states"]).max(axis=(0, 2))
-    assert error.max() < 1e-5, error
-    assert np.abs(fixed["states"] - accurate["states"]).max() > 1e-4  # the check can tell the two apart
+    assert error.max() < 1e-10, error
+    fixed_error = np.abs(fixed["states"] - accurate["states"]).max(axis=(0, 2))
+    assert fixed_error[-1] > 1e-9 and fixed_error[-1] > 3 * fixed_error[0], fixed_error  # the check tells them apart
     meta = lf.simulate(scenario).solver
     assert meta["plant_integrator"] == "dop853" and meta["rtol"] == 1e-8
 
