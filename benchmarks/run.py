@@ -21,6 +21,10 @@
 9. the montecarlo study against the montecarlo of the day the ensemble engine's issue was filed
    (commit ISSUE_12_BASELINE, extracted from this clone's history), on the same runs, each in a
    process of its own, interleaved: the ratios the issue's targets are stated in.
+10. cold start: CPU and wall seconds of what a user compiles (each kernel of
+   leaderfollower.engine.warm, and the first `run` and `montecarlo` commands), each from an empty
+   Numba cache of its own, in a fresh process; and a warm `run` split into imports, loading the
+   cache, the simulation and the outputs.
 """
 
 from __future__ import annotations
@@ -555,12 +559,72 @@ def against_baseline(runs: int) -> None:
         )
 
 
+def _child_seconds(command: list[str], environment: dict[str, str]) -> tuple[float, float]:
+    """(wall, CPU) seconds of a child process, its own children's CPU included."""
+    import resource  # noqa: PLC0415
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    start = time.perf_counter()
+    subprocess.run(command, check=True, capture_output=True, env=environment, cwd=str(REPOSITORY))
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def cold_start() -> None:
+    """10. Compiling from an empty cache, per kernel and per first command; a warm run's parts."""
+    import tempfile  # noqa: PLC0415
+
+    from leaderfollower.engine import warm  # noqa: PLC0415
+
+    print("10. cold start: wall and CPU seconds from an empty Numba cache (NUMBA_CACHE_DIR of its own), fresh process")
+    python = sys.executable
+    jobs = [(warm.describe(kernel), [python, "-m", "leaderfollower.engine.warm", kernel]) for kernel in warm.KERNELS]
+    jobs += [
+        ("run paper-pe-dynamic --out DIR (outputs included)", [python, "-m", "leaderfollower.cli", "run",
+                                                               "paper-pe-dynamic", "--out", "{out}"]),
+        ("montecarlo paper-pe-dynamic --runs 32", [python, "-m", "leaderfollower.cli", "montecarlo",
+                                                   "paper-pe-dynamic", "--runs", "32", "--out", "{out}",
+                                                   "--no-progress"]),
+    ]  # fmt: skip
+    for name, command in jobs:
+        with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as folder:
+            environment = dict(os.environ, NUMBA_CACHE_DIR=cache)
+            line = [part.replace("{out}", str(Path(folder) / "out")) for part in command]
+            wall, cpu = _child_seconds(line, environment)
+        print(f"   {name:52s} wall {wall:6.1f} s   CPU {cpu:6.1f} s")
+    with tempfile.TemporaryDirectory() as folder:
+        out = Path(folder) / "warm"
+        command = [python, "-m", "leaderfollower.cli", "run", "paper-pe-dynamic", "--out", str(out), "--force"]
+        _child_seconds(command, dict(os.environ))  # fills this checkout's cache when it lacks the kernel
+        importing = [python, "-c", "import leaderfollower.cli, leaderfollower.engine.simulation"]
+        imports = min(_child_seconds(importing, dict(os.environ))[0] for _ in range(3))
+        whole = min(_child_seconds(command, dict(os.environ))[0] for _ in range(3))
+        solver = json.loads((out / "summary.json").read_text())["solver"]
+    print(
+        f"   warm `run paper-pe-dynamic`, fresh process: {whole:.2f} s in all (target <= 2 s): imports "
+        f"{imports:.2f} s, loading the cache {solver['load_s']:.2f} s, simulation {solver['wall_s']:.3f} s, "
+        f"the rest (scenario, outputs) {whole - imports - solver['load_s'] - solver['wall_s']:.2f} s"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", type=int, default=200, help="runs per Monte-Carlo measurement")
     parser.add_argument(
         "--only",
-        choices=("single", "throughput", "scaling", "sweep", "sampled", "run", "summary", "ensemble", "baseline"),
+        choices=(
+            "single",
+            "throughput",
+            "scaling",
+            "sweep",
+            "sampled",
+            "run",
+            "summary",
+            "ensemble",
+            "baseline",
+            "cold",
+        ),
         default=None,
     )
     args = parser.parse_args()
@@ -582,6 +646,8 @@ def main() -> None:
         ensemble_throughput(args.runs)
     if args.only in (None, "baseline"):
         against_baseline(args.runs)
+    if args.only in (None, "cold"):
+        cold_start()
 
 
 if __name__ == "__main__":

@@ -253,10 +253,11 @@ def test_same_scenario_twice_gives_bit_identical_arrays(adaptive_run, tmp_path):
         a, b = first[key], second[key]
         assert a.dtype == b.dtype and a.shape == b.shape, key
         assert a.tobytes() == b.tobytes(), f"{key} differs between two identical runs"
-    # meta (a JSON string) carries the solver statistics; only the wall time may differ.
+    # meta (a JSON string) carries the solver statistics; only the times may differ.
     meta = [json.loads(str(data["meta"])) for data in (first, second)]
     for item in meta:
-        item.get("solver", {}).pop("wall_s", None)
+        for seconds in ("wall_s", "compile_s", "load_s"):
+            item.get("solver", {}).pop(seconds, None)
     assert meta[0] == meta[1]
 
 

@@ -102,6 +102,19 @@ def _report(result: Result, scenario: Scenario, summary: dict | None = None) -> 
         )
 
 
+def _compiled(scenarios: Sequence[Scenario], study: bool = False, engine: str | None = None) -> None:
+    """Compile what these scenarios' runs (or studies) need and Numba's cache lacks, up front, in
+    one line and a ticking bar (engine/warm.py); Ctrl-C or SIGTERM stops it within a tick."""
+    from leaderfollower.engine import warm  # noqa: PLC0415
+
+    kernels = []
+    for scenario in scenarios:
+        if engine is not None and engine != scenario.solver.engine:
+            scenario = dataclasses.replace(scenario, solver=dataclasses.replace(scenario.solver, engine=engine))
+        kernels += warm.kernels_for(scenario, study=study)
+    warm.ensure_compiled(kernels)
+
+
 def _simulate(scenario: Scenario, engine: str | None) -> Result:
     from leaderfollower.engine.simulation import simulate  # noqa: PLC0415
 
@@ -113,6 +126,7 @@ def command_run(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     out = _output_dir(args.out)
+    _compiled([scenario], engine=args.engine)
     with OutputFolder(out, "run", args.force):
         result = _simulate(scenario, args.engine)
         summary = result.summary()
@@ -130,6 +144,7 @@ def command_reproduce(args: argparse.Namespace) -> int:
 
     out = _output_dir(args.out)
     scenarios = [load_scenario(path) for path in bundled_scenarios()]
+    _compiled(scenarios, engine=args.engine)
     results: dict[str, Result] = {}
     summaries: dict[str, dict] = {}
     run_pages: list[Figure] = []
@@ -232,6 +247,7 @@ def command_montecarlo(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     spec = _study_spec(scenario, args)
     out = _output_dir(args.out)
+    _compiled([scenario], study=args.study_engine == "ensemble")
     with OutputFolder(out, "montecarlo", args.force) as folder:
         table = RowStream(out / "runs.csv", study_columns(scenario))
         try:
@@ -269,6 +285,19 @@ def command_montecarlo(args: argparse.Namespace) -> int:
     if study.interrupted:
         print("leaderfollower: interrupted; wrote the runs finished so far", file=sys.stderr)
         return EXIT_TERMINATED if study.stop_signal == signal.SIGTERM else EXIT_INTERRUPTED
+    return EXIT_OK
+
+
+def command_warmup(args: argparse.Namespace) -> int:
+    """Compile every kernel a command may use into Numba's cache, one line per kernel."""
+    from leaderfollower.engine import warm  # noqa: PLC0415
+
+    for kernel in warm.KERNELS:
+        if warm.is_cached(kernel):
+            print(f"{warm.describe(kernel)}: in Numba's cache already")
+            continue
+        seconds = sum(warm.ensure_compiled([kernel], progress=not args.no_progress).values())
+        print(f"{warm.describe(kernel)}: compiled in {seconds:.0f} s")
     return EXIT_OK
 
 
@@ -318,6 +347,8 @@ def _run_sweep(sweep, args: argparse.Namespace) -> int | None:
         raise InputError(f"--workers: expected a whole number >= 1, got {args.workers}")
     out = _output_dir(args.out)
     prepare(sweep, out, args.chunk, args.resume, create=False)  # bad input is found before a cluster starts
+    if args.scheduler is None:  # the in-process cluster shares this machine's cache: compile it once, here
+        _compiled([sweep.scenario(point) for point in range(len(sweep.points))], study=True)
     client, cluster = _dask_client(args)
     bar = tqdm(total=len(sweep.points) * sweep.runs, unit="run", disable=args.no_progress, dynamic_ncols=True)
     try:
@@ -384,6 +415,7 @@ def command_stall_study(args: argparse.Namespace) -> int:
         scenario = dataclasses.replace(scenario, duration=args.duration)
     spec = _study_spec(scenario, args)
     out = _output_dir(args.out)
+    _compiled([scenario])
     with OutputFolder(out, "stall-study", args.force):
         outcomes = compare_laws(scenario, spec, MODES, args.workers)
         followers = [i for i, robot in enumerate(scenario.robots) if robot.leader != "reference"]
@@ -435,6 +467,9 @@ def command_robustness(args: argparse.Namespace) -> int:
             raise InputError(f"--factors: unknown factor {name!r} (expected some of {', '.join(FACTORS)})")
     if args.duration is not None and not args.duration > 0:
         raise InputError(f"--duration: expected a positive number of seconds, got {args.duration}")
+    from leaderfollower.engine import warm  # noqa: PLC0415
+
+    warm.ensure_compiled(["sampled"])  # every run of the study is one of the sampled loop
     out = _output_dir(args.out)
     with OutputFolder(out, "robustness", args.force):
         bar = None
@@ -680,6 +715,15 @@ def build_parser() -> argparse.ArgumentParser:
     check_pe.add_argument("--force", action="store_true", help=FORCE_HELP)
     check_pe.add_argument("--window", type=float, default=20.0, help="window length T in seconds (default 20)")
     check_pe.set_defaults(handler=command_check_pe)
+
+    warmup = commands.add_parser(
+        "warmup",
+        help="compile every engine once, up front",
+        description="Compile the compiled engine, the ensemble engine (each controller) and the sampled robot "
+        "loop into Numba's cache, one line each, so that later commands start at once (docs/performance.md).",
+    )
+    warmup.add_argument("--no-progress", action="store_true", help="no ticking bar on stderr")
+    warmup.set_defaults(handler=command_warmup)
 
     physics = commands.add_parser(
         "mujoco",

@@ -51,12 +51,15 @@ class Trajectory:
     nfev: int
     accepted: int
     rejected: int
-    wall_s: float
+    wall_s: float  # the integration alone
+    compile_s: float = 0.0  # compiling its kernel, before it (the first use in an environment)
+    load_s: float = 0.0  # loading its kernel from Numba's cache, before it
 
 
 def integrate_compiled(fleet: FleetArrays, y0: np.ndarray, times: np.ndarray, solver: Solver) -> Trajectory:
     """Integrate with the compiled DOP853 port from ``times[0]`` to ``times[-1]``."""
     states = np.empty((times.size, y0.size))
+    compile_s, load_s = dop853.prepare(fleet, y0, times, states)
     start = time.perf_counter()
     status, t_stop, bad, count, nfev, accepted, rejected = dop853.integrate(
         fleet,
@@ -73,7 +76,9 @@ def integrate_compiled(fleet: FleetArrays, y0: np.ndarray, times: np.ndarray, so
     wall = time.perf_counter() - start
     if count == 0:  # stopped within the first step: the initial state is still the sample at times[0]
         states[0], count = y0, 1
-    return Trajectory(times[:count], states[:count], status, t_stop, bad, nfev, accepted, rejected, wall)
+    return Trajectory(
+        times[:count], states[:count], status, t_stop, bad, nfev, accepted, rejected, wall, compile_s, load_s
+    )
 
 
 def integrate_scipy(fleet: FleetArrays, y0: np.ndarray, times: np.ndarray, settings: Solver) -> Trajectory:
@@ -222,5 +227,7 @@ def build_result(scenario: Scenario, fleet: FleetArrays, trajectory: Trajectory,
             "accepted": int(trajectory.accepted),
             "rejected": int(trajectory.rejected),
             "wall_s": float(trajectory.wall_s),
+            "compile_s": float(trajectory.compile_s),
+            "load_s": float(trajectory.load_s),
         },
     )
