@@ -134,7 +134,7 @@ def simulate(scenario: Scenario, engine: str | None = None) -> Result:
         scenario = dataclasses.replace(scenario, solver=dataclasses.replace(scenario.solver, engine=engine))
     if scenario.robot_loop is not None:  # the sampled-data loop of a real robot (engine/sampled.py)
         capabilities.check("sampled", scenario)
-        from leaderfollower.engine.sampled import simulate_sampled  # noqa: PLC0415
+        from leaderfollower.engine.sampled_result import simulate_sampled  # noqa: PLC0415
 
         return simulate_sampled(scenario)
     capabilities.check(engine, scenario)

@@ -36,9 +36,9 @@ from leaderfollower.engine.sampled import (
     HELD_RHO,
     HELD_TAU,
     HELD_THETA_HAT,
-    plant_result,
     reference_poses,
 )
+from leaderfollower.engine.sampled_result import plant_result
 from leaderfollower.errors import ScenarioError
 from leaderfollower.robot import mujoco_model
 from leaderfollower.robot.controller import FormationController, LeaderMessage, RobotState
