@@ -16,8 +16,8 @@ import leaderfollower
 
 PACKAGE = Path(leaderfollower.__file__).parent
 
-# What each layer may import from the package, besides itself and ``errors`` (which imports
-# nothing of the package and may be imported by every layer).
+# What each layer may import from the package, besides itself, ``errors`` and ``_jit`` (the decorator
+# of compiled code), which import nothing of the package and may be imported by every layer.
 BELOW = {
     "signals": set(),
     "core": {"signals"},
@@ -32,6 +32,7 @@ BELOW = {
     "__init__": {"engine", "scenario"},
     "cli": {"signals", "core", "scenario", "engine", "robot", "studies", "views"},
     "errors": set(),
+    "_jit": set(),
 }
 # Stricter rules for single modules: the controller object a robot imports alone.
 MODULE_RULES = {"robot.controller": {"signals", "core"}}
@@ -76,7 +77,7 @@ def violations(source: str, module: str, is_package: bool = False) -> list[str]:
             if target == "leaderfollower":
                 continue
             other = layer_of(target)
-            if other not in (layer, "errors") and other not in allowed:
+            if other not in (layer, "errors", "_jit") and other not in allowed:
                 problems.append(f"{module}:{line} imports {target} (layer {other}, above {layer})")
         elif layer in THIRD_PARTY and top not in sys.stdlib_module_names and top not in THIRD_PARTY[layer]:
             problems.append(f"{module}:{line} imports {target} (not allowed in {layer})")
@@ -103,8 +104,9 @@ def test_every_module_imports_only_its_own_layer_and_those_below():
 
 
 def test_every_layer_of_the_table_is_a_folder_of_the_package():
+    """Every layer but the modules at the top of the package (the entry points, errors, _jit) is a folder."""
     for layer in BELOW:
-        if layer not in ("__init__", "cli", "errors"):
+        if layer not in ("__init__", "cli", "errors", "_jit"):
             assert (PACKAGE / layer / "__init__.py").is_file(), layer
 
 

@@ -90,3 +90,36 @@ def test_the_summary_times_loading_apart_from_the_solver(tmp_path):
     # a fresh process: its kernel comes from Numba's cache (compiled before, if it was not there)
     assert solver["compile_s"] == 0.0 and solver["load_s"] > 0.0
     assert solver["wall_s"] > 0.0
+
+
+def test_a_compiled_function_is_compiled_once_per_signature_not_per_constant():
+    """Numba would compile a callee once per literal value of its constant arguments (the stage loop
+    is called with 0, 1 and 13 as its first stage): the package's decorator types them plainly."""
+    from leaderfollower._jit import jit
+
+    @jit
+    def callee(first, x):
+        return x * first
+
+    @jit
+    def caller(x):
+        return callee(0, x) + callee(1, x) + callee(13, x)
+
+    assert caller(2.0) == 28.0
+    assert [tuple(str(t) for t in signature) for signature in callee.signatures] == [("int64", "float64")]
+
+
+def test_a_run_compiles_one_copy_of_its_controllers_vector_field(tmp_path):
+    """The steps, the initial step, the dense output and the samples' signals all go through one
+    machine code of the stage loop: after a run (and whatever ran before it), Numba's cache holds
+    one overload of it per controller and system, where the calls' constants would make three."""
+    from cli_process import run_cli
+
+    from leaderfollower.engine import dop853
+
+    done = run_cli("run", "paper-pe-dynamic", "--out", tmp_path / "run", "--no-animation", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    stage_loops = [getattr(dop853, name) for name in dir(dop853) if name.startswith("_stages_")]
+    overloads = {loop.__name__: len(loop._cache._cache_file._load_index()) for loop in stage_loops}
+    assert len(overloads) == 6 and overloads["_stages_fleet_dynamic"] == 1, overloads
+    assert max(overloads.values()) == 1, overloads

@@ -17,8 +17,9 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, uint64
+from numba import uint64
 
+from leaderfollower._jit import jit
 from leaderfollower.core import model
 from leaderfollower.core.law import (
     Excitation,
@@ -105,13 +106,13 @@ class ReferenceSignals(NamedTuple):
     p_dot: float
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def law_settings(fleet: FleetArrays) -> LawSettings:
     """What every robot of ``fleet`` shares in :func:`~leaderfollower.core.law.robot_law`."""
     return LawSettings(fleet.rho_mode, fleet.f_threshold, fleet.body_coordinates)
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def robot_constants(fleet: FleetArrays, i: int, params: np.ndarray) -> RobotConstants:
     """Robot ``i``'s constants with the parameters ``params[i]``: the true ones (``fleet.params``)
     in the model and its plant, the nominal ones a sampled robot's laws believe."""
@@ -123,7 +124,7 @@ def robot_constants(fleet: FleetArrays, i: int, params: np.ndarray) -> RobotCons
     )  # fmt: skip
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def follower_state(controller: int, y: np.ndarray, base: int) -> Follower:
     """The :class:`~leaderfollower.core.law.Follower` of the robot whose block starts at ``base``
     (what its controller's block holds; zeros for the rest)."""
@@ -138,7 +139,7 @@ def follower_state(controller: int, y: np.ndarray, base: int) -> Follower:
     )
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def fleet_walk(
     controller: int, reference: ReferenceSignals, y: np.ndarray, fleet: FleetArrays, dy: np.ndarray, signals
 ) -> None:
@@ -185,7 +186,7 @@ def fleet_walk(
         row[RHO_DOT] = law.rho_dot
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def plant_walk(
     controller: int, reference: ReferenceSignals, y: np.ndarray, fleet: FleetArrays, dy: np.ndarray, held
 ) -> None:
@@ -206,7 +207,7 @@ def plant_walk(
             )
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def reference_at(column: int, reference: np.ndarray, width) -> ReferenceSignals:
     """The reference's signals of column ``column`` of a :func:`reference_columns` table."""
     o, row = uint64(column), uint64(width)
@@ -216,7 +217,7 @@ def reference_at(column: int, reference: np.ndarray, width) -> ReferenceSignals:
     )  # fmt: skip
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def reference_columns(fleet: FleetArrays, t: np.ndarray, count: int, width, stack, known, out) -> None:
     """The reference's signals at the times ``t[:count]`` in one pass of the signal interpreter
     (:func:`leaderfollower.signals.columns.eval_signal_columns`): v_r, v̇_r, ω_r, ω̇_r, p, ṗ in rows
@@ -236,7 +237,7 @@ BATCH = 64
 """Times whose reference signals :func:`signals_along` computes in one pass."""
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit(inline=True)
 def walk_along(controller: int, times: np.ndarray, states: np.ndarray, fleet: FleetArrays, rates, out) -> None:
     """The vector field at each sample: its rates into ``rates`` (T, n) and the per-robot signal
     table into ``out`` (T, N, 21)."""
@@ -251,17 +252,17 @@ def walk_along(controller: int, times: np.ndarray, states: np.ndarray, fleet: Fl
                        out[first + k])  # fmt: skip
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def _walk_kinematic(times, states, fleet, rates, out) -> None:
     walk_along(KINEMATIC, times, states, fleet, rates, out)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def _walk_dynamic(times, states, fleet, rates, out) -> None:
     walk_along(DYNAMIC, times, states, fleet, rates, out)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def _walk_adaptive(times, states, fleet, rates, out) -> None:
     walk_along(ADAPTIVE, times, states, fleet, rates, out)
 

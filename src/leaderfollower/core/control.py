@@ -15,8 +15,8 @@ loop of one robot.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from leaderfollower._jit import jit
 from leaderfollower.core.layout import RHO_FORWARDED, RHO_LEADER
 from leaderfollower.core.model import coriolis_term, inertia_times
 from leaderfollower.signals.trig import sincos
@@ -26,7 +26,7 @@ SERIES_BELOW = 2e-2
 precision there; the closed forms lose digits to cancellation near 0)."""
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def sinc(s: float) -> float:
     """``φ(s) = sin(s)/s`` with ``φ(0) = 1`` (series near 0 to full double precision)."""
     closed = abs(s) >= SERIES_BELOW
@@ -37,7 +37,7 @@ def sinc(s: float) -> float:
     return ratio if closed else series
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def sinc_derivative(s: float) -> float:
     """``φ'(s) = (s cos s - sin s)/s²`` (series ``-s/3 + s³/30 - s⁵/840`` near 0)."""
     closed = abs(s) >= SERIES_BELOW
@@ -49,7 +49,7 @@ def sinc_derivative(s: float) -> float:
     return ratio if closed else series
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def formation_error(
     x: float, y: float, theta: float, x_l: float, y_l: float, theta_l: float, d_x: float, d_y: float
 ) -> tuple[float, float, float]:
@@ -63,7 +63,7 @@ def formation_error(
     return theta_l - theta, cos_t * p_x + sin_t * p_y, -sin_t * p_x + cos_t * p_y
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def error_rates(
     e_theta: float, e_x: float, e_y: float, v: float, omega: float, v_l: float, omega_l: float
 ) -> tuple[float, float, float]:
@@ -72,14 +72,14 @@ def error_rates(
     return omega_l - omega, omega * e_y - v + v_l * cos_e, -omega * e_x + v_l * sin_e
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def weight_gain(v_l: float, omega_l: float, threshold: float) -> float:
     """``F(η_l)`` of eq (12) with ``α(s) = s``: 0 inside the dead zone ``|η_l| <= threshold``."""
     norm = np.sqrt(v_l * v_l + omega_l * omega_l)
     return 0.0 if norm <= threshold else norm
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def rho_gain(mode: int, v_l: float, w_l: float, v_r: float, w_r: float, threshold: float) -> float:
     """``F`` of (11)-(12) for the weight ρ of a robot: of its leader's actual velocity ``η_l`` (the
     paper's law), of the reference's velocity ``η_r`` forwarded down the tree, or the smaller."""
@@ -90,7 +90,7 @@ def rho_gain(mode: int, v_l: float, w_l: float, v_r: float, w_r: float, threshol
     return of_leader if mode == RHO_LEADER else other
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def virtual_control(
     e_theta: float,
     e_x: float,
@@ -111,7 +111,7 @@ def virtual_control(
     return v_star, omega_star
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def virtual_control_rate(
     e_theta: float,
     e_x: float,
@@ -152,7 +152,7 @@ def virtual_control_rate(
     return v_star_dot, omega_star_dot
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def known_parameter_control(
     m1: float,
     m2: float,
@@ -172,7 +172,7 @@ def known_parameter_control(
     return mv + cv - kd * v_tilde, mw + cw - kd * omega_tilde
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def regressor(
     omega: float, v_star: float, omega_star: float, v_star_dot: float, omega_star_dot: float
 ) -> tuple[float, float, float, float, float, float]:
@@ -183,7 +183,7 @@ def regressor(
     )  # fmt: skip
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def adaptive_control(
     m1_hat: float,
     m2_hat: float,

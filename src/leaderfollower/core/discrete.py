@@ -21,8 +21,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
+from leaderfollower._jit import jit
 from leaderfollower.core import control
 from leaderfollower.core.law import (
     Excitation,
@@ -75,13 +75,13 @@ class SampleOutput(NamedTuple):
     accel_w: float
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def clip(value: float, limit: float) -> float:
     """``value`` clipped to ``[-limit, limit]`` (``limit = inf``: no limit)."""
     return min(max(value, -limit), limit)
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def sample_law(
     controller: int,
     settings: LawSettings,
@@ -124,17 +124,17 @@ def sample_law(
     )  # fmt: skip
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def _sample_kinematic(settings, own, leader, excitation, robot, sampling) -> SampleOutput:
     return sample_law(KINEMATIC, settings, own, leader, excitation, robot, sampling)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def _sample_dynamic(settings, own, leader, excitation, robot, sampling) -> SampleOutput:
     return sample_law(DYNAMIC, settings, own, leader, excitation, robot, sampling)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def _sample_adaptive(settings, own, leader, excitation, robot, sampling) -> SampleOutput:
     return sample_law(ADAPTIVE, settings, own, leader, excitation, robot, sampling)
 

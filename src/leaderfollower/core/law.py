@@ -19,8 +19,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from numba import njit
-
+from leaderfollower._jit import jit
 from leaderfollower.core import control, model
 from leaderfollower.core.layout import ADAPTIVE, KINEMATIC
 
@@ -120,7 +119,7 @@ class LawOutput(NamedTuple):
     c_hat_dot: float
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def to_q(robot: RobotConstants, body: bool, a: float, b: float) -> tuple[float, float]:
     """``T⁻¹ (a, b)``: a body velocity (or its rate) as the velocity the dynamics act on."""
     t = robot.to_q
@@ -128,7 +127,7 @@ def to_q(robot: RobotConstants, body: bool, a: float, b: float) -> tuple[float, 
     return (a if body else mapped_a), (b if body else mapped_b)
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def robot_law(
     controller: int,
     settings: LawSettings,
@@ -178,7 +177,7 @@ def robot_law(
     )
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def plant_acceleration(
     robot: RobotConstants, body: bool, v: float, omega: float, u1: float, u2: float
 ) -> tuple[float, float]:

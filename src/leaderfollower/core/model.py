@@ -10,31 +10,31 @@ or the wheel speeds ``η_w = T⁻¹ η`` in Fukao's (``"wheels"``: ``u = τ``); 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from leaderfollower._jit import jit
 from leaderfollower.signals.trig import sincos
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def unicycle_rates(theta: float, v: float, omega: float) -> tuple[float, float, float]:
     """``(ẋ, ẏ, θ̇)`` of eq (1) for heading θ, forward velocity v and angular velocity ω."""
     sin_t, cos_t = sincos(theta)
     return v * cos_t, v * sin_t, omega
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def coriolis_term(c: float, omega: float, a: float, b: float) -> tuple[float, float]:
     """``C(ω) [a, b]`` of eq (3): ``[c ω b, -c ω a]``."""
     return c * omega * b, -c * omega * a
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def inertia_times(m1: float, m2: float, a: float, b: float) -> tuple[float, float]:
     """``M [a, b]`` of eq (3)."""
     return m1 * a + m2 * b, m2 * a + m1 * b
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def generalised_acceleration(
     m1: float, m2: float, c: float, omega: float, q1: float, q2: float, u1: float, u2: float
 ) -> tuple[float, float]:
@@ -45,13 +45,13 @@ def generalised_acceleration(
     return (m1 * r1 - m2 * r2) / det, (m1 * r2 - m2 * r1) / det
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def map_pair(matrix: np.ndarray, a: float, b: float) -> tuple[float, float]:
     """``matrix @ (a, b)`` for a 2x2 matrix: between body velocities and wheel speeds (``T``, ``T⁻¹``)."""
     return matrix[0, 0] * a + matrix[0, 1] * b, matrix[1, 0] * a + matrix[1, 1] * b
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def wheel_torques(b_inverse: np.ndarray, u1: float, u2: float) -> tuple[float, float]:
     """``τ = B⁻¹ u``: the wheel torques that produce the generalised force u."""
     return map_pair(b_inverse, u1, u2)

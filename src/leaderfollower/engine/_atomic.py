@@ -9,9 +9,11 @@ processor (x86's ordinary loads and stores already are; AArch64's are not).
 
 from __future__ import annotations
 
-from numba import njit, types
+from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
+
+from leaderfollower._jit import jit
 
 
 def _is_int64_array(array) -> bool:
@@ -70,7 +72,7 @@ def compare_exchange(typingctx, array, index, expected, desired):
     return types.boolean(array, index, expected, desired), codegen
 
 
-@njit(cache=True, nogil=True)
+@jit(error_model="python")
 def publish(array, index: int, value: int) -> None:
     """``array[index] = value`` with release ordering, for Python code: what it wrote into other
     arrays before is visible to a compiled thread that reads this element with acquire."""

@@ -30,7 +30,8 @@ def compiled_sources(package: Path) -> list[Path]:
     sources = []
     for source in sorted(package.rglob("*.py")):
         parts = source.relative_to(package).parts
-        if parts[0] in COMPILED_LAYERS or "njit" in source.read_text(encoding="utf-8", errors="replace"):
+        text = source.read_text(encoding="utf-8", errors="replace")
+        if parts[0] in COMPILED_LAYERS or "njit" in text or "leaderfollower._jit" in text:
             sources.append(source)
     return sources
 

@@ -8,9 +8,10 @@ be checked against SciPy's. It stops early when the state stops being finite or 
 bound, reporting when and where.
 
 The controller is a constant of the compiled code: :func:`integrate` runs the kernel of the
-fleet's controller (``integrate_kinematic``, ``integrate_dynamic``, ``integrate_adaptive``), so a
-scenario compiles its own controller's closed loop only, and every evaluation of the vector field
-goes through one place in :func:`advance`.
+fleet's controller (``advance_kinematic``, ``advance_dynamic``, ``advance_adaptive``), so a
+scenario compiles its own controller's closed loop only, and once: every evaluation of the vector
+field, the steps' and the signals' of the samples (:func:`signals_along`), goes through one
+out-of-line stage loop (:func:`_stage_loop`).
 """
 
 from __future__ import annotations
@@ -18,8 +19,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
+from leaderfollower._jit import jit
 from leaderfollower.core.closedloop import (
     REFERENCE_ROWS,
     SIGNAL_COLUMNS,
@@ -66,11 +67,6 @@ REFERENCE_COLUMNS = 16
 13th evaluation (12), padded to 16 so that each of the interpreter's loops is one whole vector
 body (with 512-bit registers; fewer would run its scalar remainder)."""
 
-# What advance evaluates next: f at the start, the initial step's probe, an attempt's 12 stages,
-# the 3 more stages of the dense output; then the outer step loop again.
-_START, _PROBE, _ATTEMPT, _DENSE, _STEP = 0, 1, 2, 3, 4
-_F_TRIAL = N_STAGES_EXTENDED  # the row of the stage table that holds the probe's ẏ
-
 
 class Integration(NamedTuple):
     """How an integration ended: ``status`` (FINISHED, DIVERGED, FAILED, TOO_MANY_STEPS), the time
@@ -86,13 +82,13 @@ class Integration(NamedTuple):
     rejected: int
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def _rms(x: np.ndarray) -> float:
     """RMS norm as SciPy computes it: ``np.linalg.norm(x) / x.size ** 0.5``."""
     return np.sqrt(dot_self(x)) / x.size**0.5
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def _first_bad(y: np.ndarray, bound: float) -> int:
     """Index of the first component of y that is not finite or exceeds the bound, else -1."""
     for j in range(y.size):
@@ -101,7 +97,110 @@ def _first_bad(y: np.ndarray, bound: float) -> int:
     return -1
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
+def _stage_loop(controller, system, fleet, held, K, y, y_new, y_stage, h, first, last, column, combination,
+                reference, signals) -> None:  # fmt: skip
+    """Stages ``first`` to ``last - 1`` of an attempt of size ``h`` from ``y`` into the rows of ``K``,
+    the time of stage ``s`` being column ``column + s - first`` of the ``reference`` table: stage ``s`` is
+    evaluated at ``y + np.dot(K[:s].T, A[s, :s]) * h`` (as SciPy forms it), stage 12 at the step's
+    end ``y_new`` (formed here), stage 0 at ``y_stage`` as given. The one place the vector field is
+    evaluated: the closed loop (FLEET) or the plant under the held forces (PLANT)."""
+    n = y.size
+    for s in range(first, last):
+        if s == N_STAGES:
+            combine_rows(K, N_STAGES, B, combination)
+            for j in range(n):
+                y_new[j] = y[j] + h * combination[j]
+                y_stage[j] = y_new[j]
+        elif s > 0:
+            combine_rows(K, s, A[s], combination)
+            for j in range(n):
+                y_stage[j] = y[j] + combination[j] * h
+        signals_now = reference_at(column + s - first, reference, REFERENCE_COLUMNS)
+        if system == FLEET:
+            fleet_walk(controller, signals_now, y_stage, fleet, K[s], signals)
+        else:
+            plant_walk(controller, signals_now, y_stage, fleet, K[s], held)
+
+
+# The stage loop compiled once per controller and system, out of line: every evaluation of an
+# integration (initial step, attempts, dense output) goes through one copy of the vector field.
+
+
+@jit
+def _stages_fleet_kinematic(fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals):
+    _stage_loop(
+        KINEMATIC, FLEET, fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
+    )
+
+
+@jit
+def _stages_fleet_dynamic(fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals):
+    _stage_loop(
+        DYNAMIC, FLEET, fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
+    )
+
+
+@jit
+def _stages_fleet_adaptive(fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals):
+    _stage_loop(
+        ADAPTIVE, FLEET, fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
+    )
+
+
+@jit
+def _stages_plant_kinematic(fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals):
+    _stage_loop(
+        KINEMATIC, PLANT, fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
+    )
+
+
+@jit
+def _stages_plant_dynamic(fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals):
+    _stage_loop(
+        DYNAMIC, PLANT, fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
+    )
+
+
+@jit
+def _stages_plant_adaptive(fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals):
+    _stage_loop(
+        ADAPTIVE, PLANT, fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
+    )
+
+
+@jit(inline=True)
+def _stages(controller, system, fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference,
+            signals) -> None:  # fmt: skip
+    """:func:`_stage_loop` of ``controller`` and ``system`` (constants at every call site)."""
+    if system == FLEET:
+        if controller == KINEMATIC:
+            _stages_fleet_kinematic(
+                fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
+            )
+        elif controller == DYNAMIC:
+            _stages_fleet_dynamic(
+                fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
+            )
+        else:
+            _stages_fleet_adaptive(
+                fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
+            )
+    elif controller == KINEMATIC:
+        _stages_plant_kinematic(
+            fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
+        )
+    elif controller == DYNAMIC:
+        _stages_plant_dynamic(
+            fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
+        )
+    else:
+        _stages_plant_adaptive(
+            fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
+        )
+
+
+@jit(inline=True)
 def advance(
     controller: int,
     system: int,
@@ -132,7 +231,7 @@ def advance(
     n = y.size
     rtol, atol, bound, max_steps = tolerances.rtol, tolerances.atol, tolerances.bound, tolerances.max_steps
     signals = np.empty((fleet.parents.size, SIGNAL_COLUMNS))
-    K = np.empty((N_STAGES_EXTENDED + 1, n))  # the stages, then the probe's ẏ
+    K = np.empty((N_STAGES_EXTENDED, n))
     y_new = np.empty(n)
     y_stage = np.empty(n)
     scale = np.empty(n)
@@ -146,75 +245,20 @@ def advance(
     depth = max(fleet.stack.shape[0], 1)
     wide_stack = np.empty(2 * depth * REFERENCE_COLUMNS)
     known = np.empty(3 * depth)
-    interval = abs(t_end - t)
-    min_step = h = h0 = d1 = t_new = 0.0
-    step_rejected = False
-    phase = _START if h_abs <= 0.0 else _STEP
 
-    while True:
-        if phase == _STEP:  # the outer loop of SciPy's step: a new step from (t, y)
-            if t >= t_end:
-                return Integration(FINISHED, t, -1, sample, nfev, accepted, rejected)
-            if accepted >= max_steps:
-                return Integration(TOO_MANY_STEPS, t, -1, sample, nfev, accepted, rejected)
-            min_step = smallest_step(t)
-            h_abs = max(h_abs, min_step)
-            step_rejected = False
-            phase = _ATTEMPT
-        if phase == _ATTEMPT:
-            if h_abs < min_step:
-                return Integration(FAILED, t, -1, sample, nfev, accepted, rejected)
-            t_new = min(t + h_abs, t_end)
-            h = t_new - t
-            h_abs = abs(h)
+    if h_abs <= 0.0:  # Initial step: Hairer, Norsett & Wanner, Sec. II.4, as SciPy
+        interval = abs(t_end - t)
+        h0 = d1 = 0.0
+        for probe in range(2):  # f(t, y) first, then f(t + h0, y + h0 f)
+            times[0] = t + h0
+            reference_columns(fleet, times, 1, REFERENCE_COLUMNS, wide_stack, known, reference)
             for j in range(n):
-                K[0, j] = f[j]  # the first stage is f: no evaluation
-
-        # The times of this phase's evaluations, their reference signals in one pass, then the
-        # evaluations: the one place the vector field is called.
-        if phase == _START:
-            count, times[0] = 1, t
-        elif phase == _PROBE:
-            count, times[0] = 1, t + h0
-        elif phase == _ATTEMPT:
-            count = N_STAGES
-            for s in range(1, N_STAGES):
-                times[s - 1] = t + C[s] * h
-            for c in range(N_STAGES - 1, REFERENCE_COLUMNS):
-                times[c] = t + h  # the 13th evaluation's time, then padding
-        else:
-            count = N_STAGES_EXTENDED - N_STAGES - 1
-            for c in range(count):
-                times[c] = t + C[N_STAGES + 1 + c] * h
-        reference_columns(fleet, times, count if phase != _ATTEMPT else REFERENCE_COLUMNS, REFERENCE_COLUMNS,
-                          wide_stack, known, reference)  # fmt: skip
-        for c in range(count):
-            if phase == _START:
-                row, state = 0, y
-            elif phase == _PROBE:
-                row, state = _F_TRIAL, y_stage
-                for j in range(n):
-                    y_stage[j] = y[j] + h0 * K[0, j]
-            else:
-                row = c + 1 if phase == _ATTEMPT else N_STAGES + 1 + c
-                state = y_stage
-                if row == N_STAGES:  # the 13th evaluation, at the step's end
-                    combine_rows(K, N_STAGES, B, combination)
-                    for j in range(n):
-                        y_new[j] = y[j] + h * combination[j]
-                    state = y_new
-                else:  # y + np.dot(K[:s].T, A[s, :s]) * h, as SciPy forms it
-                    combine_rows(K, row, A[row], combination)
-                    for j in range(n):
-                        y_stage[j] = y[j] + combination[j] * h
-            signals_now = reference_at(c, reference, REFERENCE_COLUMNS)
-            if system == FLEET:
-                fleet_walk(controller, signals_now, state, fleet, K[row], signals)
-            else:
-                plant_walk(controller, signals_now, state, fleet, K[row], held)
-        nfev += count
-
-        if phase == _START:  # Initial step: Hairer, Norsett & Wanner, Sec. II.4, as SciPy
+                y_stage[j] = y[j] + h0 * f[j] if probe else y[j]
+            _stages(controller, system, fleet, held, K, y, y_new, y_stage, 0.0, 0, 1, 0, combination, reference,
+                    signals)  # fmt: skip
+            nfev += 1
+            if probe:
+                break
             for j in range(n):
                 f[j] = K[0, j]
             bad = _first_bad(f, np.inf)
@@ -222,17 +266,36 @@ def advance(
                 return Integration(DIVERGED, t, bad, sample, nfev, accepted, rejected)
             for j in range(n):
                 scale[j] = atol + abs(y[j]) * rtol
-            d0 = _rms(y / scale)
             d1 = _rms(f / scale)
-            h0 = first_guess(d0, d1, interval)
-            phase = _PROBE
-            continue
-        if phase == _PROBE:
-            d2 = _rms((K[_F_TRIAL] - f) / scale) / h0
-            h_abs = initial_step(h0, d1, d2, interval)
-            phase = _STEP
-            continue
-        if phase == _ATTEMPT:
+            h0 = first_guess(_rms(y / scale), d1, interval)
+        d2 = _rms((K[0] - f) / scale) / h0
+        h_abs = initial_step(h0, d1, d2, interval)
+
+    while t < t_end:
+        if accepted >= max_steps:
+            return Integration(TOO_MANY_STEPS, t, -1, sample, nfev, accepted, rejected)
+        min_step = smallest_step(t)
+        h_abs = max(h_abs, min_step)
+        step_rejected = False
+        while True:  # attempts of this step, smaller after each rejection
+            if h_abs < min_step:
+                return Integration(FAILED, t, -1, sample, nfev, accepted, rejected)
+            t_new = min(t + h_abs, t_end)
+            h = t_new - t
+            h_abs = abs(h)
+            for j in range(n):
+                K[0, j] = f[j]  # the first stage is f: no evaluation
+            # The reference's signals at the 12 evaluations' times in one pass, then the stages; the
+            # 12th evaluation is at the step's end, at y_new.
+            for s in range(1, N_STAGES):
+                times[s - 1] = t + C[s] * h
+            for c in range(N_STAGES - 1, REFERENCE_COLUMNS):
+                times[c] = t + h  # the 13th evaluation's time, then padding
+            reference_columns(fleet, times, REFERENCE_COLUMNS, REFERENCE_COLUMNS, wide_stack, known, reference)
+            _stages(controller, system, fleet, held, K, y, y_new, y_stage, h, 1, N_STAGES + 1, 0, combination,
+                    reference, signals)  # fmt: skip
+            nfev += N_STAGES
+
             for j in range(n):
                 scale[j] = atol + max(abs(y[j]), abs(y_new[j])) * rtol
             combine_rows(K, N_STAGES + 1, E5, err5)
@@ -249,15 +312,22 @@ def advance(
                 return Integration(DIVERGED, t, bad, sample, nfev, accepted, rejected)
             accept, factor = step_factor(norm, step_rejected)
             h_abs *= factor
-            if not accept:
-                step_rejected = True
-                rejected += 1
-                continue  # the same step again, smaller
-            accepted += 1
-            if sample < n_out and t_out[sample] <= t_new:
-                phase = _DENSE  # three more stages for the output times this step passed
-                continue
-        else:  # _DENSE: scipy's Dop853DenseOutput, F[3:] = D @ K summed stage by stage (the lanes' order)
+            if accept:
+                break
+            step_rejected = True
+            rejected += 1
+        accepted += 1
+
+        if sample < n_out and t_out[sample] <= t_new:
+            # scipy's Dop853DenseOutput: three more stages, then F[3:] = D @ K summed stage by stage
+            # (the lanes' order)
+            extra = N_STAGES_EXTENDED - N_STAGES - 1
+            for c in range(extra):
+                times[c] = t + C[N_STAGES + 1 + c] * h
+            reference_columns(fleet, times, extra, REFERENCE_COLUMNS, wide_stack, known, reference)
+            _stages(controller, system, fleet, held, K, y, y_new, y_stage, h, N_STAGES + 1, N_STAGES_EXTENDED, 0,
+                    combination, reference, signals)  # fmt: skip
+            nfev += extra
             for r in range(INTERPOLATOR_POWER - 3):
                 for j in range(n):
                     dense[3 + r, j] = 0.0
@@ -291,33 +361,33 @@ def advance(
         t = t_new
         if bad >= 0:
             return Integration(DIVERGED, t, bad, sample, nfev, accepted, rejected)
-        phase = _STEP
+    return Integration(FINISHED, t, -1, sample, nfev, accepted, rejected)
 
 
 # The closed loop's stepper, one compiled copy per controller (the controller a constant of each,
 # so the law's selects fold): the scalar engine's runs and the lanes' runs finishing alone.
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def advance_kinematic(fleet, y, f, t, h_abs, t_end, t_out, sample, tolerances, states_out, nfev, accepted, rejected):
     held = np.empty((0, 2))
     return advance(KINEMATIC, FLEET, fleet, held, y, f, t, h_abs, t_end, t_out, sample, tolerances, states_out,
                    nfev, accepted, rejected)  # fmt: skip
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def advance_dynamic(fleet, y, f, t, h_abs, t_end, t_out, sample, tolerances, states_out, nfev, accepted, rejected):
     held = np.empty((0, 2))
     return advance(DYNAMIC, FLEET, fleet, held, y, f, t, h_abs, t_end, t_out, sample, tolerances, states_out,
                    nfev, accepted, rejected)  # fmt: skip
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def advance_adaptive(fleet, y, f, t, h_abs, t_end, t_out, sample, tolerances, states_out, nfev, accepted, rejected):
     held = np.empty((0, 2))
     return advance(ADAPTIVE, FLEET, fleet, held, y, f, t, h_abs, t_end, t_out, sample, tolerances, states_out,
                    nfev, accepted, rejected)  # fmt: skip
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def advance_fleet(controller, fleet, y, f, t, h_abs, t_end, t_out, sample, tolerances, states_out, nfev, accepted,
                   rejected) -> Integration:  # fmt: skip
     """:func:`advance` of the closed loop under ``controller`` (a value known only at run time)."""
@@ -331,26 +401,63 @@ def advance_fleet(controller, fleet, y, f, t, h_abs, t_end, t_out, sample, toler
                             rejected)  # fmt: skip
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
-def integrate_kinematic(fleet, y0, t0, t_end, t_out, tolerances, states_out) -> Integration:
-    return advance_kinematic(fleet, y0.copy(), np.empty(y0.size), t0, 0.0, t_end, t_out, 0, tolerances, states_out,
-                             0, 0, 0)  # fmt: skip
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def integrate_dynamic(fleet, y0, t0, t_end, t_out, tolerances, states_out) -> Integration:
-    return advance_dynamic(fleet, y0.copy(), np.empty(y0.size), t0, 0.0, t_end, t_out, 0, tolerances, states_out,
-                           0, 0, 0)  # fmt: skip
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def integrate_adaptive(fleet, y0, t0, t_end, t_out, tolerances, states_out) -> Integration:
-    return advance_adaptive(fleet, y0.copy(), np.empty(y0.size), t0, 0.0, t_end, t_out, 0, tolerances, states_out,
-                            0, 0, 0)  # fmt: skip
-
-
-KERNELS = {KINEMATIC: integrate_kinematic, DYNAMIC: integrate_dynamic, ADAPTIVE: integrate_adaptive}
+KERNELS = {KINEMATIC: advance_kinematic, DYNAMIC: advance_dynamic, ADAPTIVE: advance_adaptive}
 """The compiled integrator of each controller."""
+
+
+@jit(inline=True)
+def _walk(controller, times, states, fleet, rates, out) -> None:
+    """The vector field at each sample ``(times[k], states[k])``: its rates into ``rates`` (T, n) and
+    the per-robot signals into ``out`` (T, N, 21), through the stage loop the steps take."""
+    n = states.shape[1]
+    K, y_stage, combination = np.empty((1, n)), np.empty(n), np.empty(n)
+    batch, reference = np.empty(REFERENCE_COLUMNS), np.empty(REFERENCE_ROWS * REFERENCE_COLUMNS)
+    depth = max(fleet.stack.shape[0], 1)
+    stack, known = np.empty(2 * depth * REFERENCE_COLUMNS), np.empty(3 * depth)
+    held = np.empty((0, 2))
+    for first in range(0, times.size, REFERENCE_COLUMNS):
+        count = min(REFERENCE_COLUMNS, times.size - first)
+        for c in range(count):
+            batch[c] = times[first + c]
+        reference_columns(fleet, batch, count, REFERENCE_COLUMNS, stack, known, reference)
+        for c in range(count):
+            for j in range(n):
+                y_stage[j] = states[first + c, j]
+            _stages(controller, FLEET, fleet, held, K, y_stage, y_stage, y_stage, 0.0, 0, 1, c, combination,
+                    reference, out[first + c])  # fmt: skip
+            for j in range(n):
+                rates[first + c, j] = K[0, j]
+
+
+@jit
+def _walk_kinematic(times, states, fleet, rates, out) -> None:
+    _walk(KINEMATIC, times, states, fleet, rates, out)
+
+
+@jit
+def _walk_dynamic(times, states, fleet, rates, out) -> None:
+    _walk(DYNAMIC, times, states, fleet, rates, out)
+
+
+@jit
+def _walk_adaptive(times, states, fleet, rates, out) -> None:
+    _walk(ADAPTIVE, times, states, fleet, rates, out)
+
+
+_WALKS = {KINEMATIC: _walk_kinematic, DYNAMIC: _walk_dynamic, ADAPTIVE: _walk_adaptive}
+
+
+def signals_along(times: np.ndarray, states: np.ndarray, fleet: FleetArrays) -> np.ndarray:
+    """The per-robot signal table (T, N, 21) at each sample ``(times[k], states[k])``, by the copy of
+    the vector field the integration ran (:func:`leaderfollower.core.closedloop.signals_along`
+    computes the same numbers through a copy of its own, for callers of the field alone)."""
+    times = np.ascontiguousarray(times, dtype=float).reshape(-1)
+    states = np.ascontiguousarray(states, dtype=float).reshape(times.size, -1)
+    rates = np.empty_like(states)
+    out = np.empty((times.size, fleet.parents.size, SIGNAL_COLUMNS))
+    if times.size:
+        _WALKS[fleet.controller](times, states, fleet, rates, out)
+    return out
 
 
 def prepare(fleet: FleetArrays, y0: np.ndarray, t_out: np.ndarray, states_out: np.ndarray) -> tuple[float, float]:
@@ -360,7 +467,8 @@ def prepare(fleet: FleetArrays, y0: np.ndarray, t_out: np.ndarray, states_out: n
 
     tolerances = Tolerances(1.0, 1.0, 1.0, 1)
     y0 = np.ascontiguousarray(y0, dtype=float)
-    return prepare_kernel(KERNELS[fleet.controller], (fleet, y0, 0.0, 1.0, t_out, tolerances, states_out))
+    arguments = (fleet, y0, y0, 0.0, 0.0, 1.0, t_out, 0, tolerances, states_out, 0, 0, 0)
+    return prepare_kernel(KERNELS[fleet.controller], arguments)
 
 
 def integrate(
@@ -378,5 +486,8 @@ def integrate(
     """Integrate the fleet from ``(t0, y0)`` to ``t_end``, sampling the state at ``t_out`` into
     ``states_out`` (len(t_out), n); see :class:`Integration` for what it returns."""
     tolerances = Tolerances(float(rtol), float(atol), float(bound), int(max_steps))
-    y0 = np.ascontiguousarray(y0, dtype=float)
-    return KERNELS[fleet.controller](fleet, y0, float(t0), float(t_end), t_out, tolerances, states_out)
+    y = np.array(y0, dtype=float)  # advanced in place
+    f = np.empty(y.size)
+    return KERNELS[fleet.controller](
+        fleet, y, f, float(t0), 0.0, float(t_end), t_out, 0, tolerances, states_out, 0, 0, 0
+    )

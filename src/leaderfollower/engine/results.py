@@ -19,8 +19,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numba import njit
 
+from leaderfollower._jit import jit
 from leaderfollower.engine.outputs import atomic_write
 
 SETTLE_TOLERANCE = 1e-3
@@ -208,7 +208,7 @@ def outcome(
     }
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def accumulate_outcome(
     final_e: float, settle: float, peak_tau: float, norm_e: float, norm_tau: float, t: float, tolerance: float
 ) -> tuple[float, float, float]:
@@ -221,7 +221,7 @@ def accumulate_outcome(
     return norm_e, (since if settled else np.nan), max(peak_tau, norm_tau)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def _outcome(t, e, tau, theta_hat, params, tolerance, final_e, settle, peak_tau, final_theta_tilde) -> float:
     samples, robots = e.shape[0], e.shape[1]
     distance = 0.0
@@ -241,7 +241,7 @@ def _outcome(t, e, tau, theta_hat, params, tolerance, final_e, settle, peak_tau,
     return distance
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def closest_approach(x: np.ndarray, y: np.ndarray) -> tuple[float, int, int, int]:
     """``(distance, sample, i, j)``: the closest two robots over all samples of the positions
     ``x, y`` (T, N), ``i < j``; sample -1 when no pair is finite. At each sample a sweep over the

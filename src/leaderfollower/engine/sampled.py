@@ -31,8 +31,8 @@ import time
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
+from leaderfollower._jit import jit
 from leaderfollower.core.closedloop import (
     REFERENCE_ROWS,
     FleetArrays,
@@ -143,7 +143,7 @@ def sample_count(duration: float, period: float) -> int:
     return max(1, math.ceil(duration / period - 1e-9))
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def _rk4(controller, fleet, t, y, h, held, stack, known, table, k1, k2, k3, k4, work, out) -> None:
     """One classical Runge-Kutta step of the plant of size h from (t, y) into ``out``."""
     times = np.array([t, t + 0.5 * h, t + h])
@@ -162,12 +162,12 @@ def _rk4(controller, fleet, t, y, h, held, stack, known, table, k1, k2, k3, k4, 
         out[j] = y[j] + h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def _bad(value, bound):
     return not np.isfinite(value) or abs(value) > bound
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def _robot_sampling(fleet: FleetArrays, loop: LoopArrays, i: int) -> Sampling:
     """Robot ``i``'s :class:`~leaderfollower.core.discrete.Sampling`."""
     b, b_inv = loop.b[i], fleet.b_inverse[i]
@@ -178,13 +178,13 @@ def _robot_sampling(fleet: FleetArrays, loop: LoopArrays, i: int) -> Sampling:
     )  # fmt: skip
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def _nominal_constants(fleet: FleetArrays, loop: LoopArrays, i: int) -> RobotConstants:
     """Robot ``i``'s constants with the parameters its controller believes (nominal ones)."""
     return robot_constants(fleet, i, loop.nominal)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def run_samples(
     controller: int,
     fleet: FleetArrays,
@@ -401,7 +401,7 @@ def reference_poses(scenario: Scenario, times: np.ndarray) -> np.ndarray:
     return poses
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def _reference_plant(fleet, y0, t_end, t_out, tolerances, poses):
     y, f = y0.copy(), np.empty(y0.size)
     return advance(

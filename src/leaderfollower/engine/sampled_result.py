@@ -6,8 +6,8 @@ account of a divergence."""
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from leaderfollower._jit import jit
 from leaderfollower.core import control
 from leaderfollower.core.layout import ADAPTIVE, CONTROLLER_CODES, PLANT_STRIDE, REFERENCE_SIZE
 from leaderfollower.engine.results import Result
@@ -26,7 +26,7 @@ from leaderfollower.scenario.types import Scenario
 from leaderfollower.signals.reference import evaluate_signals, signal_bank
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def true_errors(states, parents, offsets):
     """``e`` (5) of every robot at every output sample from the true poses, shape (S, N, 3)."""
     samples, n = states.shape[0], parents.size

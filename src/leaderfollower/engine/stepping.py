@@ -14,8 +14,9 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 from scipy.integrate._ivp import dop853_coefficients as _tableau
+
+from leaderfollower._jit import jit
 
 N_STAGES = _tableau.N_STAGES  # 12
 N_STAGES_EXTENDED = _tableau.N_STAGES_EXTENDED  # 16
@@ -47,14 +48,14 @@ class Tolerances(NamedTuple):
     max_steps: int  # accepted steps after which the run stops: TOO_MANY_STEPS
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def first_guess(d0: float, d1: float, interval: float) -> float:
     """``h0`` of the initial step rule from the norms of ``y0`` and ``f0`` scaled by the tolerances."""
     h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
     return min(h0, interval)
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def initial_step(h0: float, d1: float, d2: float, interval: float) -> float:
     """The first step from ``h0``, the scaled norm ``d1`` of ``f0`` and ``d2``, that of ``(f(t0 + h0,
     y0 + h0 f0) - f0) / h0``."""
@@ -65,13 +66,13 @@ def initial_step(h0: float, d1: float, d2: float, interval: float) -> float:
     return min(100.0 * h0, h1, interval)
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def smallest_step(t: float) -> float:
     """The smallest step SciPy takes from ``t``: ten spacings of floating-point numbers there."""
     return 10.0 * abs(np.nextafter(t, np.inf) - t)
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def error_norm(squared5: float, squared3: float, h: float, n: int) -> float:
     """DOP853's error norm of a step ``h`` of ``n`` components from the squared norms ``ddot`` gave
     of the scaled 5th- and 3rd-order estimates (SciPy squares ``np.linalg.norm``: so do we)."""
@@ -82,7 +83,7 @@ def error_norm(squared5: float, squared3: float, h: float, n: int) -> float:
     return abs(h) * e5 / np.sqrt((e5 + 0.01 * e3) * n)
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def step_factor(norm: float, rejected_before: bool) -> tuple[bool, float]:
     """Whether a step of error norm ``norm`` is accepted, and the factor of the next step size (of
     this step again when rejected); ``rejected_before``: this step was rejected already."""

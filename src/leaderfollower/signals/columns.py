@@ -11,8 +11,9 @@ to the last bit: both evaluators apply the same functions of dual numbers
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, uint64
+from numba import uint64
 
+from leaderfollower._jit import jit
 from leaderfollower.signals.expressions import (
     OP_ADD,
     OP_CONST,
@@ -31,13 +32,13 @@ from leaderfollower.signals.expressions import (
 )
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def _wide(r: int, width: np.uint64) -> np.uint64:
     """Element offset of row ``r`` of a flat table whose rows are ``width`` long."""
     return uint64(r) * width
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def _binary_rows(op, stack, va, da, vb, db, a_known, b_known, a, a_dot, b, b_dot, lo, hi) -> None:
     """:func:`dual_binary` over lanes ``lo .. hi-1``; ``op`` is a constant at every call site, so that
     the branches on it fold away and the loop vectorises."""
@@ -52,14 +53,14 @@ def _binary_rows(op, stack, va, da, vb, db, a_known, b_known, a, a_dot, b, b_dot
             stack[va + k], stack[da + k] = dual_binary(op, stack[va + k], stack[da + k], stack[vb + k], stack[db + k])
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def _unary_rows(op, arg, consts, stack, va, da, lo, hi) -> None:
     """:func:`dual_unary` over lanes ``lo .. hi-1`` (``op`` constant at the vectorised call sites)."""
     for k in range(uint64(lo), uint64(hi)):
         stack[va + k], stack[da + k] = dual_unary(op, arg, stack[va + k], stack[da + k], consts)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def eval_signal_columns(
     ops, consts, start, index, t, lo, hi, breaks, coeffs, stack, known, out, row_value, row_rate, width
 ) -> None:

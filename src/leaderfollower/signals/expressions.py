@@ -16,9 +16,9 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
+from leaderfollower._jit import jit
 from leaderfollower.signals.trig import sincos
 
 __all__ = [
@@ -484,7 +484,7 @@ def pack_signals(
 # --------------------------------------------------------------------------
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def dual_binary(op: int, a: float, a_dot: float, b: float, b_dot: float) -> tuple[float, float]:
     """A binary operation (OP_ADD ... OP_DIV) on the dual numbers ``(a, ȧ)`` and ``(b, ḃ)``:
     (value, rate). The one arithmetic of :func:`eval_signal` and of the signal columns
@@ -498,7 +498,7 @@ def dual_binary(op: int, a: float, a_dot: float, b: float, b_dot: float) -> tupl
     return a / b, (a_dot * b - a * b_dot) / (b * b)
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def dual_unary(op: int, arg: int, a: float, a_dot: float, consts) -> tuple[float, float]:
     """A function of the dual number ``(a, ȧ)`` (``arg`` indexes ``consts`` for OP_POW's
     exponent): (value, rate), as :func:`dual_binary` shared by both evaluators."""
@@ -533,7 +533,7 @@ def dual_unary(op: int, arg: int, a: float, a_dot: float, consts) -> tuple[float
     return np.nan, np.nan  # unreachable: pack_signals validates every opcode; no raise keeps callers refcount-free
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def spline_at(breaks, coeffs, column: int, t: float) -> tuple[float, float]:
     """Column ``column`` of a cubic-spline table at ``t`` (clamped to its end pieces): (value, rate)."""
     j = np.searchsorted(breaks, t, side="right") - 1
@@ -544,7 +544,7 @@ def spline_at(breaks, coeffs, column: int, t: float) -> tuple[float, float]:
     return ((c0 * dx + c1) * dx + c2) * dx + c3, (3.0 * c0 * dx + 2.0 * c1) * dx + c2
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def eval_signal(ops, consts, start, index, t, breaks, coeffs, stack):
     """(value, d value/dt) of program ``index`` of a bank at time ``t``.
 
@@ -582,7 +582,7 @@ def eval_signal(ops, consts, start, index, t, breaks, coeffs, stack):
     return stack[0, 0], stack[0, 1]
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def _eval_many(ops, consts, start, index, ts, breaks, coeffs, stack, values, derivs):
     """Loop :func:`eval_signal` over a 1-D array of times."""
     for i in range(ts.shape[0]):

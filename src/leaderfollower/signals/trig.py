@@ -27,7 +27,8 @@ import math
 from fractions import Fraction
 
 import numpy as np
-from numba import njit
+
+from leaderfollower._jit import jit
 
 # π to 60 significant digits (199 bits, more than the 3 × 27 + 53 of the four parts).
 _PI = Fraction("3.14159265358979323846264338327950288419716939937510582097494")
@@ -60,7 +61,7 @@ _C1, _C2, _C3 = 4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015
 _C4, _C5, _C6 = -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def sincos(x: float) -> tuple[float, float]:
     """``(sin x, cos x)`` to 1 ulp, without branches (see the module's note on accuracy)."""
     k = np.floor(x * _TWO_OVER_PI + 0.5)

@@ -26,11 +26,12 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 import numpy as np
-from numba import njit, uint64
+from numba import uint64
 from numpy.random.bit_generator import ISeedSequence
 from tqdm import tqdm
 
-from leaderfollower.core.closedloop import TAU, E, signals_along
+from leaderfollower._jit import jit
+from leaderfollower.core.closedloop import TAU, E
 from leaderfollower.core.layout import THETA, X, Y
 from leaderfollower.engine import capabilities, dop853, ensemble
 from leaderfollower.engine.dop853 import FINISHED
@@ -65,7 +66,7 @@ _WORD = 0xFFFFFFFF
 _POOL = 4  # SeedSequence's default pool: 128 bits
 
 
-@njit(cache=True, nogil=True)
+@jit(error_model="python")
 def _seed_words(seed: int, runs: np.ndarray, out: np.ndarray) -> None:
     """``out[r] = SeedSequence([seed, runs[r]]).generate_state(4, np.uint64)``: the four words
     ``PCG64`` seeds itself from, for a whole batch of runs at once (``seed`` and each run below
@@ -395,7 +396,7 @@ class _RunContext:
         blocks[:, [X, Y, THETA]] = initial_conditions(scenario, self.spec, run)
         fleet = self.fleet._replace(stack=np.empty_like(self.fleet.stack))  # a workspace per run
         trajectory = self.integrate(fleet, y0, scenario.sample_times, solver)
-        signals = signals_along(trajectory.times, trajectory.states, fleet)
+        signals = dop853.signals_along(trajectory.times, trajectory.states, fleet)
         if layout.has("m1_hat"):
             theta_hat = layout.get_estimates(trajectory.states)
         else:

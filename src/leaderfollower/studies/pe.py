@@ -29,11 +29,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numba import njit
 from scipy.stats import permutation_test, spearmanr
 
+from leaderfollower._jit import jit
 from leaderfollower.core import control
-from leaderfollower.core.closedloop import ETA, ETA_STAR, ETA_STAR_DOT, signals_along
+from leaderfollower.core.closedloop import ETA, ETA_STAR, ETA_STAR_DOT
+from leaderfollower.engine import dop853
 from leaderfollower.engine.fleet import fleet_arrays, initial_state, state_layout
 from leaderfollower.engine.simulation import STATUS_NAMES, failure_message, integrate_compiled
 from leaderfollower.errors import InputError
@@ -180,7 +181,7 @@ def smallest_eigenvalue(gramians: np.ndarray) -> np.ndarray:
 # Integrands
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def regressor_gramian_rates(
     omega: np.ndarray, v_star: np.ndarray, omega_star: np.ndarray, v_star_dot: np.ndarray, omega_star_dot: np.ndarray
 ) -> np.ndarray:
@@ -501,7 +502,7 @@ def robot_run(scenario: Scenario, grid: WindowGrid):
     count = trajectory.times.size
     reached = 0 if count == 0 else int(np.searchsorted(edges, trajectory.times[-1], side="right")) - 1
     reached = max(reached, 0)
-    signals = signals_along(trajectory.times, trajectory.states, fleet)
+    signals = dop853.signals_along(trajectory.times, trajectory.states, fleet)
     n_robots = len(scenario.robots)
     per_interval = np.zeros((reached, n_robots, 9))
     positions = np.searchsorted(times, nodes[:reached].ravel())

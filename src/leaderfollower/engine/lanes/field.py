@@ -12,8 +12,9 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, uint64
+from numba import uint64
 
+from leaderfollower._jit import jit
 from leaderfollower.core.closedloop import REFERENCE_PROGRAMS, FleetArrays, reference_columns
 from leaderfollower.core.control import formation_error
 from leaderfollower.core.law import (
@@ -73,7 +74,7 @@ class RobotArrays(NamedTuple):
     settings: LawSettings
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def robot_arrays(fleet: FleetArrays) -> RobotArrays:
     """The :class:`RobotArrays` of ``fleet``."""
     return RobotArrays(
@@ -82,7 +83,7 @@ def robot_arrays(fleet: FleetArrays) -> RobotArrays:
     )  # fmt: skip
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def robot_lanes(controller, robot: RobotArrays, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
     """Robot ``i``'s rates and signals in lanes ``lo .. hi-1`` (its leader's are already in ``sig``):
     a gather from the lane tables, :func:`~leaderfollower.core.law.robot_law` and the plant
@@ -190,17 +191,17 @@ def robot_lanes(controller, robot: RobotArrays, i, lo, hi, y, y_row, dy, dy_row,
         sig[o_sig + _G_TAU2 + k] = scr[_S_TAU2 + k]
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def _kinematic_lanes(robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
     robot_lanes(KINEMATIC, robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def _dynamic_lanes(robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
     robot_lanes(DYNAMIC, robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def _adaptive_lanes(robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
     robot_lanes(ADAPTIVE, robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
 
@@ -211,7 +212,7 @@ def _adaptive_lanes(robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
 # reference counting of their array arguments).
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def errors_lanes(fleet: FleetArrays, y, sig, lo: int, hi: int) -> None:
     """Only the formation errors (5) of every robot, and zero torques, into ``sig``: what the
     outcomes read of the kinematic loop (its ``τ`` is 0), by the closed loop's own function."""
@@ -245,7 +246,7 @@ and the 13th, at its end (see :func:`reference_table`)."""
 TABLE_WIDTH = TABLE_STAGES * LANES
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def lanes_rhs(
     controller, fleet: FleetArrays, t, y, y_row: int, dy, dy_row: int, sig, scr, stack, known, lo: int, hi: int
 ) -> None:
@@ -266,7 +267,7 @@ def lanes_rhs(
     fleet_lanes(controller, fleet, y, y_row, dy, dy_row, sig, scr, lo, hi)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def reference_table(fleet: FleetArrays, t, columns: int, stack, known, table) -> None:
     """The reference's signals at the times ``t[:columns]`` (several evaluations of every lane,
     LANES columns each) into ``table`` (REFERENCE_ROWS rows of TABLE_WIDTH), for
@@ -275,7 +276,7 @@ def reference_table(fleet: FleetArrays, t, columns: int, stack, known, table) ->
     reference_columns(fleet, t, columns, uint64(TABLE_WIDTH), stack, known, table)
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def given_rhs(
     controller, fleet, table, column: int, y, y_row: int, dy, dy_row: int, sig, scr, lo: int, hi: int
 ) -> None:
@@ -292,7 +293,7 @@ def given_rhs(
     fleet_lanes(controller, fleet, y, y_row, dy, dy_row, sig, scr, lo, hi)
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def fleet_lanes(controller, fleet, y, y_row: int, dy, dy_row: int, sig, scr, lo: int, hi: int) -> None:
     """The reference vehicle's and the robots' rates, the reference's signals being in ``sig``."""
     n_robots = fleet.parents.size

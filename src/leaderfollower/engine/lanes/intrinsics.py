@@ -6,9 +6,11 @@ from __future__ import annotations
 import platform
 
 from llvmlite import ir
-from numba import njit, types
+from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
+
+from leaderfollower._jit import jit
 
 
 @intrinsic
@@ -48,7 +50,7 @@ def cycle_counter(typingctx):
     return types.int64(), codegen
 
 
-@njit(cache=True, nogil=True)
+@jit(error_model="python")
 def time_stamp() -> int:
     """The time-stamp counter now, in the units of :attr:`leaderfollower.engine.ensemble.EnsembleRuns.retired_at`."""
     return cycle_counter()

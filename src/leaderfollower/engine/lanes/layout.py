@@ -10,8 +10,9 @@ another form one group in its alias analysis, so the loops need few runtime chec
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, uint64
+from numba import uint64
 
+from leaderfollower._jit import jit
 from leaderfollower.core.layout import OMEGA, RHO, STRIDE, THETA, THETA_HAT, V, X, Y
 
 LANES = 16
@@ -76,13 +77,13 @@ assert (X, Y, THETA, V, OMEGA, RHO, THETA_HAT) == (0, 1, 2, 3, 4, 5, 6)
 assert (SIG_V, SIG_W, SIG_AV, SIG_AW, SIG_E, SIG_TAU, SIG_P) == (0, 1, 2, 3, 4, 7, 9)
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def row(r: int) -> np.uint64:
     """Element offset of row ``r`` of a flat lane table."""
     return uint64(r * LANES)
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def wide(r: int, width: np.uint64) -> np.uint64:
     """Element offset of row ``r`` of a flat table whose rows are ``width`` long."""
     return uint64(r) * width

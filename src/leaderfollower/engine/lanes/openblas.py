@@ -13,8 +13,9 @@ the last bit.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, uint64
+from numba import uint64
 
+from leaderfollower._jit import jit
 from leaderfollower.engine.lanes.intrinsics import fma
 from leaderfollower.engine.lanes.layout import LANES, row
 
@@ -48,7 +49,7 @@ BIT_EQUAL_ORDER = OPENBLAS_CORE in ("SkylakeX", "Haswell", "Zen")
 """Whether the lanes' sums are this machine's OpenBLAS's to the last bit (see the module's text)."""
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def gemv_lanes(stages, n, count, weights, out) -> None:
     """``out = stages[:count].T @ weights[:count]`` in every lane, bit for bit as OpenBLAS's ``dgemv``.
 
@@ -117,7 +118,7 @@ def gemv_lanes(stages, n, count, weights, out) -> None:
                 out[q] = fma(stages[o0 + q], w0, out[q])
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def ddot_lanes(x, n, out, acc) -> None:
     """``out[k] = x[:, k] @ x[:, k]`` in every lane, bit for bit as OpenBLAS's ``ddot`` on SkylakeX.
 
@@ -179,7 +180,7 @@ def ddot_lanes(x, n, out, acc) -> None:
                 out[k] = fma(x[o + k], x[o + k], out[k])
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def ddot(x: np.ndarray) -> float:
     """``x @ x`` of one vector, bit for bit as OpenBLAS's ``ddot`` (the order of :func:`ddot_lanes`)."""
     n = x.size

@@ -6,8 +6,9 @@ that no trajectory is stored."""
 from __future__ import annotations
 
 import numpy as np
-from numba import int64, njit, uint64
+from numba import int64, uint64
 
+from leaderfollower._jit import jit
 from leaderfollower.core.layout import ADAPTIVE, KINEMATIC, REFERENCE_SIZE, THETA_HAT
 from leaderfollower.engine.lanes.field import errors_lanes, given_rhs, lanes_rhs, reference_table
 from leaderfollower.engine.lanes.layout import (
@@ -33,7 +34,7 @@ from leaderfollower.engine.results import accumulate_outcome
 from leaderfollower.engine.stepping import E3, E5, INTERPOLATOR_POWER, N_STAGES, N_STAGES_EXTENDED, A, C, D
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def combine(stages, n, count, weights, y, h_rows, out) -> None:
     """``out = y + np.dot(stages[:count].T, weights[:count]) * h`` per lane, as SciPy forms it
     (``h_rows``: each lane's step in every row)."""
@@ -42,7 +43,7 @@ def combine(stages, n, count, weights, y, h_rows, out) -> None:
         out[q] = y[q] + out[q] * h_rows[q]
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def compute_stages(controller, fleet, w, first, last, n, end) -> None:
     """Stages ``first .. last-1`` of every lane: their states, then the vector field. The
     reference's signals at all their times come first, in one pass (:func:`_reference_table`),
@@ -66,7 +67,7 @@ def compute_stages(controller, fleet, w, first, last, n, end) -> None:
         given_rhs(controller, fleet, w.ref_table, s - first, w.y_stage, 0, w.stages, s * n, w.sig, w.scr, 0, FULL_WIDTH)
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def error_sums(w, n, rtol, atol) -> None:
     """Per lane, the squared norms of SciPy's 5th- and 3rd-order error estimates, scaled: the
     ``np.dot`` of the stages with E5 and E3, divided by the scale, then ``ddot`` of each with
@@ -83,7 +84,7 @@ def error_sums(w, n, rtol, atol) -> None:
     ddot_lanes(err3, n, w.sum3, w.dot_acc)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def dense_output(w, n) -> None:
     """The coefficients of DOP853's dense output (scipy's Dop853DenseOutput) in every lane."""
     stages, dense, y, y_new, h = w.stages, w.dense, w.y, w.y_new, w.h_rows
@@ -108,7 +109,7 @@ def dense_output(w, n) -> None:
         dense[o2 + q] = 2.0 * delta - h[q] * (stages[o_k12 + q] + stages[q])
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def interpolate_slots(w, n, k, first, count) -> None:
     """Lane ``k``'s dense output at the fractions ``x_sample[first : first + count]`` of its step,
     into those columns of ``y_sample`` (a lane passes several output times in a long step: the
@@ -132,7 +133,7 @@ def interpolate_slots(w, n, k, first, count) -> None:
             out[o + q] = acc + y0
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def record_samples(controller, fleet, w, slots, tolerance, states_out) -> None:
     """Accumulate the outcomes of the ``slots`` samples (states and signals in the columns of the
     sample tables) into their lanes, in queue order: per lane, time order.
@@ -177,7 +178,7 @@ def record_samples(controller, fleet, w, slots, tolerance, states_out) -> None:
                 states_out[run, w.slot_sample[q], j] = y[j * LANES + q]
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def flush_samples(controller, fleet, w, slots, tolerance, states_out) -> None:
     """The vector field at the ``slots`` interpolated samples, side by side, then each sample's
     outcomes into its lane's accumulators, in the order the samples were queued (per lane, time
@@ -191,7 +192,7 @@ def flush_samples(controller, fleet, w, slots, tolerance, states_out) -> None:
     record_samples(controller, fleet, w, slots, tolerance, states_out)
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def flush_full(controller, fleet, w, slots, tolerance, states_out) -> int:
     """Evaluate the queued slots when all LANES are taken; the slots still queued."""
     if slots < LANES:
@@ -200,7 +201,7 @@ def flush_full(controller, fleet, w, slots, tolerance, states_out) -> int:
     return 0
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def queue_step_samples(x_sample, t_sample, slot_lane, slot_sample, t_out, first, take, sample, lane, t, h) -> None:
     """Queue output samples ``sample .. sample+take-1`` of lane ``lane``, whose step from ``t``
     is ``h``, in slots ``first ..``: their times, and their fractions of the step. The indices
@@ -213,7 +214,7 @@ def queue_step_samples(x_sample, t_sample, slot_lane, slot_sample, t_out, first,
         slot_sample[q] = sample + int64(q - uint64(first))
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def sample_entries(controller, fleet, w, src, entries, t_out, tolerance, states_out) -> None:
     """The output samples of columns ``0 .. entries-1`` of ``src``'s step tables (``w`` itself or
     the pending tables), from their dense output, queued a slot each (a lane's in time order) and
@@ -237,7 +238,7 @@ def sample_entries(controller, fleet, w, src, entries, t_out, tolerance, states_
         flush_samples(controller, fleet, w, slots, tolerance, states_out)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def defer(w, pw, k, p) -> None:
     """Copy what lane ``k``'s dense output needs of its accepted step (its state before and after,
     its step, stages 0 .. 12 and the samples it passed) into column ``p`` of the pending tables."""
@@ -256,7 +257,7 @@ def defer(w, pw, k, p) -> None:
     pw.entry_stop[p] = w.entry_stop[k]
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def flush_pending(controller, fleet, w, pw, pending, t_out, tolerance, states_out) -> None:
     """The dense output of the ``pending`` deferred steps side by side (their three more stages,
     as in the lanes), then their output samples."""
@@ -266,7 +267,7 @@ def flush_pending(controller, fleet, w, pw, pending, t_out, tolerance, states_ou
     sample_entries(controller, fleet, w, pw, pending, t_out, tolerance, states_out)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def record_states(controller, fleet, w, k, states, t_out, first, stop, tolerance, states_out) -> None:
     """The outcomes of lane ``k``'s run at output samples ``first .. stop-1``, whose states are
     rows ``first ..`` of ``states`` (computed elsewhere), through the sample slots."""
@@ -281,7 +282,7 @@ def record_states(controller, fleet, w, k, states, t_out, first, stop, tolerance
         flush_samples(controller, fleet, w, slots, tolerance, states_out)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def record_initial(controller, fleet, w, k, y0s, t_out, tolerance, states_out) -> None:
     """The outcomes of lane ``k``'s run at its initial state, as its only sample (a run that stops
     within its first step: the scalar engine's rule, engine.simulation.integrate_compiled)."""

@@ -12,8 +12,9 @@ the compiled code: one kernel per controller (``integrate_runs_kinematic`` and s
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, uint64
+from numba import uint64
 
+from leaderfollower._jit import jit
 from leaderfollower.core.closedloop import FleetArrays
 from leaderfollower.core.layout import ADAPTIVE, DYNAMIC, KINEMATIC
 from leaderfollower.engine._atomic import store_release
@@ -89,7 +90,7 @@ from leaderfollower.engine.stepping import (
 )
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def start_lane(controller, fleet, w, k, run, y0s, t0, t_end, rtol, atol) -> None:
     """Load run ``run`` into lane ``k``: f(t0, y0) and the initial step (dop853.integrate's rule)."""
     n = y0s.shape[1]
@@ -137,7 +138,7 @@ def start_lane(controller, fleet, w, k, run, y0s, t0, t_end, rtol, atol) -> None
     lf[LF_H_ABS, k] = initial_step(h0, d1, d2, interval)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def retire_lane(w, k, out_int, out_float, out_robot, ended) -> None:
     """Write the results of lane ``k``'s finished run, then mark it ended (``ended[run] = 1``,
     with release: a thread that reads the mark with acquire sees the results)."""
@@ -161,7 +162,7 @@ def retire_lane(w, k, out_int, out_float, out_robot, ended) -> None:
     store_release(ended, run, ENDED)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def finish_alone(controller, fleet, w, k, t_out, t_end, rtol, atol, bound, max_steps, tolerance, states_out) -> None:
     """Run lane ``k``'s remaining steps in the scalar engine, from the start of a step (the same
     steps: the vector field and the sums are bit-equal), then its outcomes at the output times it
@@ -188,7 +189,7 @@ def finish_alone(controller, fleet, w, k, t_out, t_end, rtol, atol, bound, max_s
     lf[LF_T, k] = t_stop
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def integrate_runs(
     controller: int,
     fleet: FleetArrays,
@@ -414,20 +415,21 @@ def integrate_runs(
                 li[LI_STATUS, k] = FINISHED
 
 
-# One kernel per controller, each compiled only when a study of that controller first runs.
+# One entry point per controller; the stepper behind them is compiled once, with the lanes and the
+# one-run stepper (finish_alone) of every controller: the first study compiles them all.
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def integrate_runs_kinematic(*arguments) -> None:
     integrate_runs(KINEMATIC, *arguments)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def integrate_runs_dynamic(*arguments) -> None:
     integrate_runs(DYNAMIC, *arguments)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def integrate_runs_adaptive(*arguments) -> None:
     integrate_runs(ADAPTIVE, *arguments)
 

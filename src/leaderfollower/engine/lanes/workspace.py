@@ -6,8 +6,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
+from leaderfollower._jit import jit
 from leaderfollower.core.closedloop import REFERENCE_ROWS, FleetArrays
 from leaderfollower.engine.lanes.field import SCRATCH_ROWS, TABLE_WIDTH
 from leaderfollower.engine.lanes.layout import LANES, OUTCOMES, SIG_ROWS
@@ -83,14 +83,14 @@ class LaneState(NamedTuple):
     acc: np.ndarray
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@jit(inline=True)
 def lane_state(w) -> LaneState:
     """The :class:`LaneState` of workspace ``w`` (its flat y and f as (n, LANES) views)."""
     n = w.y.size // LANES
     return LaneState(w.y.reshape((n, LANES)), w.f.reshape((n, LANES)), w.lane_float, w.lane_int, w.acc)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def copy_run(dst, d: int, src, s: int) -> None:
     """Copy column ``s`` of ``src`` to column ``d`` of ``dst``: a run's state, counters and
     outcome accumulators (each a :class:`LaneState` or a :class:`Handovers`)."""
@@ -105,7 +105,7 @@ def copy_run(dst, d: int, src, s: int) -> None:
         dst.acc[r, d] = src.acc[r, s]
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def first_bad_lane(a, first_row: int, n: int, k: int, bound: float) -> int:
     """Index of the first of ``n`` components of lane ``k`` from row ``first_row`` of ``a`` that
     is not finite or exceeds ``bound``, else -1."""
@@ -116,7 +116,7 @@ def first_bad_lane(a, first_row: int, n: int, k: int, bound: float) -> int:
     return -1
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@jit
 def move_lane(w, src: int, dst: int) -> None:
     """Copy everything that persists between attempts from lane ``src`` to lane ``dst``."""
     lanes = lane_state(w)
