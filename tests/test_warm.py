@@ -123,3 +123,18 @@ def test_a_run_compiles_one_copy_of_its_controllers_vector_field(tmp_path):
     overloads = {loop.__name__: len(loop._cache._cache_file._load_index()) for loop in stage_loops}
     assert len(overloads) == 6 and overloads["_stages_fleet_dynamic"] == 1, overloads
     assert max(overloads.values()) == 1, overloads
+
+
+def test_a_failed_compiling_child_is_said_and_the_command_compiles_itself(monkeypatch):
+    """A child that fails (here: it does not know the kernel and exits 2) is not taken for a
+    compiled kernel: the command says so in one line and compiles in its own process, where an
+    error would be raised."""
+    assert warm._compile_in_child(["no-such-kernel"], progress=False) is None
+    compiled, lines = [], []
+    monkeypatch.setattr(warm, "is_cached", lambda kernel: False)
+    monkeypatch.setattr(warm, "_compile_in_child", lambda kernels, progress: None)
+    monkeypatch.setattr(warm, "compile_here", lambda kernel: compiled.append(kernel) or 1.5)
+    monkeypatch.setattr(warm, "_record_times", lambda times: None)
+    times = warm.ensure_compiled(["scalar-dynamic"], notice=lines.append, progress=False)
+    assert compiled == ["scalar-dynamic"] and times == {"scalar-dynamic": 1.5}
+    assert len(lines) == 2 and "failed" in lines[1] and warm.describe("scalar-dynamic") in lines[1]

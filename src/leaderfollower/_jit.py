@@ -10,11 +10,12 @@ as a literal and compiles the callee once for each literal value it is called wi
 vector field was compiled seven times, the scalar engine's stage loop three times, each copy
 seconds to minutes of LLVM's time on a fresh machine. A function made here is typed with its
 arguments' plain types (``int64``, not ``Literal[int](0)``) when compiled code calls it, so it is
-compiled once per signature. A literal argument would not prune the callee's branches anyway
-(Numba prunes on literal values only where they are constants of the function's own code). Code
-that must hold one controller's equations alone (``core.layout.KINEMATIC``, ...) gets them from a
-function inlined at its call site (``inline=True``), with the controller a constant there: inlined
-before typing, the others' branches are pruned.
+compiled once per signature. The ensemble's lanes keep Numba's typing (``specialise=True``): their
+loops' bounds are constants there, which LLVM turns into a vector body without a remainder loop.
+A literal argument does not prune the callee's branches either way (Numba prunes on literal
+values only where they are constants of the function's own code): code that must hold one
+controller's equations alone (``core.layout.KINEMATIC``, ...) gets them from a function inlined at
+its call site (``inline=True``), with the controller a constant there.
 """
 
 from __future__ import annotations
@@ -25,14 +26,17 @@ from typing import Any
 from numba import njit, types
 
 
-def jit(function: Callable | None = None, *, inline: bool = False, error_model: str = "numpy") -> Any:
-    """``@jit``, ``@jit(inline=True)``: the function compiled by Numba as this module says."""
+def jit(
+    function: Callable | None = None, *, inline: bool = False, specialise: bool = False, error_model: str = "numpy"
+) -> Any:
+    """``@jit``, ``@jit(inline=True)``: the function compiled by Numba as this module says;
+    ``specialise=True`` keeps Numba's typing, one machine code per constant it is called with."""
 
     def decorate(python_function: Callable) -> Any:
         dispatcher = njit(cache=True, nogil=True, error_model=error_model, inline="always" if inline else "never")(
             python_function
         )
-        if not inline:
+        if not inline and not specialise:
             _type_plainly(dispatcher)
         return dispatcher
 

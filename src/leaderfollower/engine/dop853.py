@@ -9,9 +9,8 @@ bound, reporting when and where.
 
 The controller is a constant of the compiled code: :func:`integrate` runs the kernel of the
 fleet's controller (``advance_kinematic``, ``advance_dynamic``, ``advance_adaptive``), so a
-scenario compiles its own controller's closed loop only, and once: every evaluation of the vector
-field, the steps' and the signals' of the samples (:func:`signals_along`), goes through one
-out-of-line stage loop (:func:`_stage_loop`).
+scenario compiles its own controller's closed loop only, and once: every evaluation of the
+vector field an integration makes goes through one out-of-line stage loop (:func:`_stage_loop`).
 """
 
 from __future__ import annotations
@@ -98,10 +97,10 @@ def _first_bad(y: np.ndarray, bound: float) -> int:
 
 
 @jit(inline=True)
-def _stage_loop(controller, system, fleet, held, K, y, y_new, y_stage, h, first, last, column, combination,
+def _stage_loop(controller, system, fleet, held, K, y, y_new, y_stage, h, first, last, combination,
                 reference, signals) -> None:  # fmt: skip
     """Stages ``first`` to ``last - 1`` of an attempt of size ``h`` from ``y`` into the rows of ``K``,
-    the time of stage ``s`` being column ``column + s - first`` of the ``reference`` table: stage ``s`` is
+    the time of stage ``s`` being column ``s - first`` of the ``reference`` table: stage ``s`` is
     evaluated at ``y + np.dot(K[:s].T, A[s, :s]) * h`` (as SciPy forms it), stage 12 at the step's
     end ``y_new`` (formed here), stage 0 at ``y_stage`` as given. The one place the vector field is
     evaluated: the closed loop (FLEET) or the plant under the held forces (PLANT)."""
@@ -116,7 +115,7 @@ def _stage_loop(controller, system, fleet, held, K, y, y_new, y_stage, h, first,
             combine_rows(K, s, A[s], combination)
             for j in range(n):
                 y_stage[j] = y[j] + combination[j] * h
-        signals_now = reference_at(column + s - first, reference, REFERENCE_COLUMNS)
+        signals_now = reference_at(s - first, reference, REFERENCE_COLUMNS)
         if system == FLEET:
             fleet_walk(controller, signals_now, y_stage, fleet, K[s], signals)
         else:
@@ -128,76 +127,52 @@ def _stage_loop(controller, system, fleet, held, K, y, y_new, y_stage, h, first,
 
 
 @jit
-def _stages_fleet_kinematic(fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals):
-    _stage_loop(
-        KINEMATIC, FLEET, fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
-    )
+def _stages_fleet_kinematic(fleet, held, K, y, y_new, y_stage, h, first, last, combination, reference, signals):
+    _stage_loop(KINEMATIC, FLEET, fleet, held, K, y, y_new, y_stage, h, first, last, combination, reference, signals)
 
 
 @jit
-def _stages_fleet_dynamic(fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals):
-    _stage_loop(
-        DYNAMIC, FLEET, fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
-    )
+def _stages_fleet_dynamic(fleet, held, K, y, y_new, y_stage, h, first, last, combination, reference, signals):
+    _stage_loop(DYNAMIC, FLEET, fleet, held, K, y, y_new, y_stage, h, first, last, combination, reference, signals)
 
 
 @jit
-def _stages_fleet_adaptive(fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals):
-    _stage_loop(
-        ADAPTIVE, FLEET, fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
-    )
+def _stages_fleet_adaptive(fleet, held, K, y, y_new, y_stage, h, first, last, combination, reference, signals):
+    _stage_loop(ADAPTIVE, FLEET, fleet, held, K, y, y_new, y_stage, h, first, last, combination, reference, signals)
 
 
 @jit
-def _stages_plant_kinematic(fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals):
-    _stage_loop(
-        KINEMATIC, PLANT, fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
-    )
+def _stages_plant_kinematic(fleet, held, K, y, y_new, y_stage, h, first, last, combination, reference, signals):
+    _stage_loop(KINEMATIC, PLANT, fleet, held, K, y, y_new, y_stage, h, first, last, combination, reference, signals)
 
 
 @jit
-def _stages_plant_dynamic(fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals):
-    _stage_loop(
-        DYNAMIC, PLANT, fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
-    )
+def _stages_plant_dynamic(fleet, held, K, y, y_new, y_stage, h, first, last, combination, reference, signals):
+    _stage_loop(DYNAMIC, PLANT, fleet, held, K, y, y_new, y_stage, h, first, last, combination, reference, signals)
 
 
 @jit
-def _stages_plant_adaptive(fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals):
-    _stage_loop(
-        ADAPTIVE, PLANT, fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
-    )
+def _stages_plant_adaptive(fleet, held, K, y, y_new, y_stage, h, first, last, combination, reference, signals):
+    _stage_loop(ADAPTIVE, PLANT, fleet, held, K, y, y_new, y_stage, h, first, last, combination, reference, signals)
 
 
 @jit(inline=True)
-def _stages(controller, system, fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference,
+def _stages(controller, system, fleet, held, K, y, y_new, y_stage, h, first, last, combination, reference,
             signals) -> None:  # fmt: skip
     """:func:`_stage_loop` of ``controller`` and ``system`` (constants at every call site)."""
     if system == FLEET:
         if controller == KINEMATIC:
-            _stages_fleet_kinematic(
-                fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
-            )
+            _stages_fleet_kinematic(fleet, held, K, y, y_new, y_stage, h, first, last, combination, reference, signals)
         elif controller == DYNAMIC:
-            _stages_fleet_dynamic(
-                fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
-            )
+            _stages_fleet_dynamic(fleet, held, K, y, y_new, y_stage, h, first, last, combination, reference, signals)
         else:
-            _stages_fleet_adaptive(
-                fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
-            )
+            _stages_fleet_adaptive(fleet, held, K, y, y_new, y_stage, h, first, last, combination, reference, signals)
     elif controller == KINEMATIC:
-        _stages_plant_kinematic(
-            fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
-        )
+        _stages_plant_kinematic(fleet, held, K, y, y_new, y_stage, h, first, last, combination, reference, signals)
     elif controller == DYNAMIC:
-        _stages_plant_dynamic(
-            fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
-        )
+        _stages_plant_dynamic(fleet, held, K, y, y_new, y_stage, h, first, last, combination, reference, signals)
     else:
-        _stages_plant_adaptive(
-            fleet, held, K, y, y_new, y_stage, h, first, last, column, combination, reference, signals
-        )
+        _stages_plant_adaptive(fleet, held, K, y, y_new, y_stage, h, first, last, combination, reference, signals)
 
 
 @jit(inline=True)
@@ -254,7 +229,7 @@ def advance(
             reference_columns(fleet, times, 1, REFERENCE_COLUMNS, wide_stack, known, reference)
             for j in range(n):
                 y_stage[j] = y[j] + h0 * f[j] if probe else y[j]
-            _stages(controller, system, fleet, held, K, y, y_new, y_stage, 0.0, 0, 1, 0, combination, reference,
+            _stages(controller, system, fleet, held, K, y, y_new, y_stage, 0.0, 0, 1, combination, reference,
                     signals)  # fmt: skip
             nfev += 1
             if probe:
@@ -292,7 +267,7 @@ def advance(
             for c in range(N_STAGES - 1, REFERENCE_COLUMNS):
                 times[c] = t + h  # the 13th evaluation's time, then padding
             reference_columns(fleet, times, REFERENCE_COLUMNS, REFERENCE_COLUMNS, wide_stack, known, reference)
-            _stages(controller, system, fleet, held, K, y, y_new, y_stage, h, 1, N_STAGES + 1, 0, combination,
+            _stages(controller, system, fleet, held, K, y, y_new, y_stage, h, 1, N_STAGES + 1, combination,
                     reference, signals)  # fmt: skip
             nfev += N_STAGES
 
@@ -325,7 +300,7 @@ def advance(
             for c in range(extra):
                 times[c] = t + C[N_STAGES + 1 + c] * h
             reference_columns(fleet, times, extra, REFERENCE_COLUMNS, wide_stack, known, reference)
-            _stages(controller, system, fleet, held, K, y, y_new, y_stage, h, N_STAGES + 1, N_STAGES_EXTENDED, 0,
+            _stages(controller, system, fleet, held, K, y, y_new, y_stage, h, N_STAGES + 1, N_STAGES_EXTENDED,
                     combination, reference, signals)  # fmt: skip
             nfev += extra
             for r in range(INTERPOLATOR_POWER - 3):
@@ -405,66 +380,13 @@ KERNELS = {KINEMATIC: advance_kinematic, DYNAMIC: advance_dynamic, ADAPTIVE: adv
 """The compiled integrator of each controller."""
 
 
-@jit(inline=True)
-def _walk(controller, times, states, fleet, rates, out) -> None:
-    """The vector field at each sample ``(times[k], states[k])``: its rates into ``rates`` (T, n) and
-    the per-robot signals into ``out`` (T, N, 21), through the stage loop the steps take."""
-    n = states.shape[1]
-    K, y_stage, combination = np.empty((1, n)), np.empty(n), np.empty(n)
-    batch, reference = np.empty(REFERENCE_COLUMNS), np.empty(REFERENCE_ROWS * REFERENCE_COLUMNS)
-    depth = max(fleet.stack.shape[0], 1)
-    stack, known = np.empty(2 * depth * REFERENCE_COLUMNS), np.empty(3 * depth)
-    held = np.empty((0, 2))
-    for first in range(0, times.size, REFERENCE_COLUMNS):
-        count = min(REFERENCE_COLUMNS, times.size - first)
-        for c in range(count):
-            batch[c] = times[first + c]
-        reference_columns(fleet, batch, count, REFERENCE_COLUMNS, stack, known, reference)
-        for c in range(count):
-            for j in range(n):
-                y_stage[j] = states[first + c, j]
-            _stages(controller, FLEET, fleet, held, K, y_stage, y_stage, y_stage, 0.0, 0, 1, c, combination,
-                    reference, out[first + c])  # fmt: skip
-            for j in range(n):
-                rates[first + c, j] = K[0, j]
-
-
-@jit
-def _walk_kinematic(times, states, fleet, rates, out) -> None:
-    _walk(KINEMATIC, times, states, fleet, rates, out)
-
-
-@jit
-def _walk_dynamic(times, states, fleet, rates, out) -> None:
-    _walk(DYNAMIC, times, states, fleet, rates, out)
-
-
-@jit
-def _walk_adaptive(times, states, fleet, rates, out) -> None:
-    _walk(ADAPTIVE, times, states, fleet, rates, out)
-
-
-_WALKS = {KINEMATIC: _walk_kinematic, DYNAMIC: _walk_dynamic, ADAPTIVE: _walk_adaptive}
-
-
-def signals_along(times: np.ndarray, states: np.ndarray, fleet: FleetArrays) -> np.ndarray:
-    """The per-robot signal table (T, N, 21) at each sample ``(times[k], states[k])``, by the copy of
-    the vector field the integration ran (:func:`leaderfollower.core.closedloop.signals_along`
-    computes the same numbers through a copy of its own, for callers of the field alone)."""
-    times = np.ascontiguousarray(times, dtype=float).reshape(-1)
-    states = np.ascontiguousarray(states, dtype=float).reshape(times.size, -1)
-    rates = np.empty_like(states)
-    out = np.empty((times.size, fleet.parents.size, SIGNAL_COLUMNS))
-    if times.size:
-        _WALKS[fleet.controller](times, states, fleet, rates, out)
-    return out
-
-
 def prepare(fleet: FleetArrays, y0: np.ndarray, t_out: np.ndarray, states_out: np.ndarray) -> tuple[float, float]:
     """Compile or load :func:`integrate`'s kernel for these arrays before it runs (so that its time
     is the integration's alone): ``(compile_s, load_s)``, see :func:`leaderfollower.engine.warm.prepare`."""
     from leaderfollower.engine.warm import prepare as prepare_kernel  # noqa: PLC0415
 
+    if KERNELS[fleet.controller].signatures:  # in memory already: typing the arguments costs a
+        return 0.0, 0.0  # study of short runs a tenth of its time
     tolerances = Tolerances(1.0, 1.0, 1.0, 1)
     y0 = np.ascontiguousarray(y0, dtype=float)
     arguments = (fleet, y0, y0, 0.0, 0.0, 1.0, t_out, 0, tolerances, states_out, 0, 0, 0)

@@ -21,6 +21,7 @@ from leaderfollower.core.closedloop import (
     TAU,
     E,
     FleetArrays,
+    signals_along,
     vector_field,
 )
 from leaderfollower.core.layout import REFERENCE_FIELDS, REFERENCE_SIZE, StateLayout
@@ -190,7 +191,7 @@ def build_result(scenario: Scenario, fleet: FleetArrays, trajectory: Trajectory,
     """Turn sampled states into the arrays of the results contract."""
     layout = state_layout(scenario)
     times, states = trajectory.times, trajectory.states
-    signals = dop853.signals_along(times, states, fleet)
+    signals = signals_along(times, states, fleet)
     velocities = evaluate_signals(signal_bank(scenario.reference, scenario.excitation.p), times)
     reference = np.column_stack([states[:, :REFERENCE_SIZE], velocities[:, 0, 0], velocities[:, 1, 0]])
     n = len(scenario.robots)

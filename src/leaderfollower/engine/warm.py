@@ -124,13 +124,19 @@ def ensure_compiled(
     what = ", ".join(describe(k) for k in missing)
     when = f"; it took {last:.0f} s last time" if last is not None else ""
     say(f"leaderfollower: compiling {what}: once for this environment, later commands load it{when}")
-    return _compile_in_child(missing, progress)
+    times = _compile_in_child(missing, progress)
+    if times is None:  # the child failed: compile here, where the error (if it is one) is raised
+        say(f"leaderfollower: the compiling process failed; compiling {what} in this one")
+        times = {kernel: compile_here(kernel) for kernel in missing}
+        _record_times(times)
+    return times
 
 
-def _compile_in_child(kernels: Sequence[str], progress: bool) -> dict[str, float]:
+def _compile_in_child(kernels: Sequence[str], progress: bool) -> dict[str, float] | None:
+    """Compile ``kernels`` in a child process with a ticking bar: the seconds each took, or None
+    when the child failed."""
     from tqdm import tqdm  # noqa: PLC0415
 
-    start = time.perf_counter()
     child = subprocess.Popen(
         [sys.executable, "-m", "leaderfollower.engine.warm", *kernels],
         stdout=subprocess.PIPE,
@@ -153,9 +159,10 @@ def _compile_in_child(kernels: Sequence[str], progress: bool) -> dict[str, float
         name, _, seconds = line.partition(" ")
         with contextlib.suppress(ValueError):
             times[name] = float(seconds)
-    if times:
-        _record_times(times)
-    return times or {"all": time.perf_counter() - start}
+    if child.returncode != 0 or set(times) != set(kernels):
+        return None
+    _record_times(times)
+    return times
 
 
 def compile_here(kernel: str) -> float:

@@ -31,7 +31,7 @@ from numpy.random.bit_generator import ISeedSequence
 from tqdm import tqdm
 
 from leaderfollower._jit import jit
-from leaderfollower.core.closedloop import TAU, E
+from leaderfollower.core.closedloop import TAU, E, signals_along
 from leaderfollower.core.layout import THETA, X, Y
 from leaderfollower.engine import capabilities, dop853, ensemble
 from leaderfollower.engine.dop853 import FINISHED
@@ -396,7 +396,7 @@ class _RunContext:
         blocks[:, [X, Y, THETA]] = initial_conditions(scenario, self.spec, run)
         fleet = self.fleet._replace(stack=np.empty_like(self.fleet.stack))  # a workspace per run
         trajectory = self.integrate(fleet, y0, scenario.sample_times, solver)
-        signals = dop853.signals_along(trajectory.times, trajectory.states, fleet)
+        signals = signals_along(trajectory.times, trajectory.states, fleet)
         if layout.has("m1_hat"):
             theta_hat = layout.get_estimates(trajectory.states)
         else:

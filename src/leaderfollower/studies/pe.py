@@ -33,8 +33,7 @@ from scipy.stats import permutation_test, spearmanr
 
 from leaderfollower._jit import jit
 from leaderfollower.core import control
-from leaderfollower.core.closedloop import ETA, ETA_STAR, ETA_STAR_DOT
-from leaderfollower.engine import dop853
+from leaderfollower.core.closedloop import ETA, ETA_STAR, ETA_STAR_DOT, signals_along
 from leaderfollower.engine.fleet import fleet_arrays, initial_state, state_layout
 from leaderfollower.engine.simulation import STATUS_NAMES, failure_message, integrate_compiled
 from leaderfollower.errors import InputError
@@ -502,7 +501,7 @@ def robot_run(scenario: Scenario, grid: WindowGrid):
     count = trajectory.times.size
     reached = 0 if count == 0 else int(np.searchsorted(edges, trajectory.times[-1], side="right")) - 1
     reached = max(reached, 0)
-    signals = dop853.signals_along(trajectory.times, trajectory.states, fleet)
+    signals = signals_along(trajectory.times, trajectory.states, fleet)
     n_robots = len(scenario.robots)
     per_interval = np.zeros((reached, n_robots, 9))
     positions = np.searchsorted(times, nodes[:reached].ravel())

@@ -25,7 +25,7 @@ from leaderfollower.engine.lanes.layout import (
 from leaderfollower.engine.lanes.workspace import copy_run, lane_state
 
 
-@jit
+@jit(specialise=True)
 def claim(queue) -> int:
     """The next run whose initial state is published, taken for this thread (no other takes it),
     or -1 when none is published yet or the call stops."""
@@ -38,20 +38,20 @@ def claim(queue) -> int:
     return -1
 
 
-@jit
+@jit(specialise=True)
 def exhausted(queue, runs: int) -> bool:
     """Whether no run is left for any thread to take: all taken, or the call stops."""
     return load_acquire(queue, Q_STOP) != 0 or load_acquire(queue, Q_NEXT) >= runs
 
 
-@jit
+@jit(specialise=True)
 def lock(queue) -> None:
     """Take the hand-over pool's lock (a spin lock: it is held for a few loads and stores)."""
     while not compare_exchange(queue, Q_LOCK, 0, 1):
         pass
 
 
-@jit
+@jit(specialise=True)
 def hand_over(w, k, queue, pool) -> None:
     """Put lane ``k``'s run, at the start of a step, in the hand-over pool."""
     run = w.lane_int[LI_RUN, k]
@@ -63,7 +63,7 @@ def hand_over(w, k, queue, pool) -> None:
     store_release(queue, Q_LOCK, 0)
 
 
-@jit
+@jit(specialise=True)
 def take_handed(w, k, queue, pool, t_end) -> bool:
     """Load the hand-over pool's longest run (by its steps left at its step size) into lane ``k``;
     whether there was one."""
@@ -88,7 +88,7 @@ def take_handed(w, k, queue, pool, t_end) -> bool:
     return True
 
 
-@jit(error_model="python")
+@jit(specialise=True, error_model="python")
 def harvest(ended: np.ndarray, out: np.ndarray) -> int:
     """The runs marked ended since the last harvest, into ``out``; their count. One thread
     harvests a queue: it reads each mark with acquire (so the run's results are visible to it)

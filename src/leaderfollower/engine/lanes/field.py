@@ -191,17 +191,17 @@ def robot_lanes(controller, robot: RobotArrays, i, lo, hi, y, y_row, dy, dy_row,
         sig[o_sig + _G_TAU2 + k] = scr[_S_TAU2 + k]
 
 
-@jit
+@jit(specialise=True)
 def _kinematic_lanes(robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
     robot_lanes(KINEMATIC, robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
 
 
-@jit
+@jit(specialise=True)
 def _dynamic_lanes(robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
     robot_lanes(DYNAMIC, robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
 
 
-@jit
+@jit(specialise=True)
 def _adaptive_lanes(robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
     robot_lanes(ADAPTIVE, robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr)
 
@@ -212,7 +212,7 @@ def _adaptive_lanes(robot, i, lo, hi, y, y_row, dy, dy_row, sig, scr) -> None:
 # reference counting of their array arguments).
 
 
-@jit
+@jit(specialise=True)
 def errors_lanes(fleet: FleetArrays, y, sig, lo: int, hi: int) -> None:
     """Only the formation errors (5) of every robot, and zero torques, into ``sig``: what the
     outcomes read of the kinematic loop (its ``τ`` is 0), by the closed loop's own function."""
@@ -267,7 +267,7 @@ def lanes_rhs(
     fleet_lanes(controller, fleet, y, y_row, dy, dy_row, sig, scr, lo, hi)
 
 
-@jit
+@jit(specialise=True)
 def reference_table(fleet: FleetArrays, t, columns: int, stack, known, table) -> None:
     """The reference's signals at the times ``t[:columns]`` (several evaluations of every lane,
     LANES columns each) into ``table`` (REFERENCE_ROWS rows of TABLE_WIDTH), for

@@ -50,7 +50,7 @@ def cycle_counter(typingctx):
     return types.int64(), codegen
 
 
-@jit(error_model="python")
+@jit(specialise=True, error_model="python")
 def time_stamp() -> int:
     """The time-stamp counter now, in the units of :attr:`leaderfollower.engine.ensemble.EnsembleRuns.retired_at`."""
     return cycle_counter()

@@ -49,7 +49,7 @@ BIT_EQUAL_ORDER = OPENBLAS_CORE in ("SkylakeX", "Haswell", "Zen")
 """Whether the lanes' sums are this machine's OpenBLAS's to the last bit (see the module's text)."""
 
 
-@jit
+@jit(specialise=True)
 def gemv_lanes(stages, n, count, weights, out) -> None:
     """``out = stages[:count].T @ weights[:count]`` in every lane, bit for bit as OpenBLAS's ``dgemv``.
 
@@ -118,7 +118,7 @@ def gemv_lanes(stages, n, count, weights, out) -> None:
                 out[q] = fma(stages[o0 + q], w0, out[q])
 
 
-@jit
+@jit(specialise=True)
 def ddot_lanes(x, n, out, acc) -> None:
     """``out[k] = x[:, k] @ x[:, k]`` in every lane, bit for bit as OpenBLAS's ``ddot`` on SkylakeX.
 
@@ -180,7 +180,7 @@ def ddot_lanes(x, n, out, acc) -> None:
                 out[k] = fma(x[o + k], x[o + k], out[k])
 
 
-@jit
+@jit(specialise=True)
 def ddot(x: np.ndarray) -> float:
     """``x @ x`` of one vector, bit for bit as OpenBLAS's ``ddot`` (the order of :func:`ddot_lanes`)."""
     n = x.size

@@ -84,7 +84,7 @@ def error_sums(w, n, rtol, atol) -> None:
     ddot_lanes(err3, n, w.sum3, w.dot_acc)
 
 
-@jit
+@jit(specialise=True)
 def dense_output(w, n) -> None:
     """The coefficients of DOP853's dense output (scipy's Dop853DenseOutput) in every lane."""
     stages, dense, y, y_new, h = w.stages, w.dense, w.y, w.y_new, w.h_rows
@@ -109,7 +109,7 @@ def dense_output(w, n) -> None:
         dense[o2 + q] = 2.0 * delta - h[q] * (stages[o_k12 + q] + stages[q])
 
 
-@jit
+@jit(specialise=True)
 def interpolate_slots(w, n, k, first, count) -> None:
     """Lane ``k``'s dense output at the fractions ``x_sample[first : first + count]`` of its step,
     into those columns of ``y_sample`` (a lane passes several output times in a long step: the
@@ -133,7 +133,7 @@ def interpolate_slots(w, n, k, first, count) -> None:
             out[o + q] = acc + y0
 
 
-@jit
+@jit(specialise=True)
 def record_samples(controller, fleet, w, slots, tolerance, states_out) -> None:
     """Accumulate the outcomes of the ``slots`` samples (states and signals in the columns of the
     sample tables) into their lanes, in queue order: per lane, time order.
@@ -201,7 +201,7 @@ def flush_full(controller, fleet, w, slots, tolerance, states_out) -> int:
     return 0
 
 
-@jit
+@jit(specialise=True)
 def queue_step_samples(x_sample, t_sample, slot_lane, slot_sample, t_out, first, take, sample, lane, t, h) -> None:
     """Queue output samples ``sample .. sample+take-1`` of lane ``lane``, whose step from ``t``
     is ``h``, in slots ``first ..``: their times, and their fractions of the step. The indices
@@ -214,7 +214,7 @@ def queue_step_samples(x_sample, t_sample, slot_lane, slot_sample, t_out, first,
         slot_sample[q] = sample + int64(q - uint64(first))
 
 
-@jit
+@jit(specialise=True)
 def sample_entries(controller, fleet, w, src, entries, t_out, tolerance, states_out) -> None:
     """The output samples of columns ``0 .. entries-1`` of ``src``'s step tables (``w`` itself or
     the pending tables), from their dense output, queued a slot each (a lane's in time order) and
@@ -238,7 +238,7 @@ def sample_entries(controller, fleet, w, src, entries, t_out, tolerance, states_
         flush_samples(controller, fleet, w, slots, tolerance, states_out)
 
 
-@jit
+@jit(specialise=True)
 def defer(w, pw, k, p) -> None:
     """Copy what lane ``k``'s dense output needs of its accepted step (its state before and after,
     its step, stages 0 .. 12 and the samples it passed) into column ``p`` of the pending tables."""
@@ -257,7 +257,7 @@ def defer(w, pw, k, p) -> None:
     pw.entry_stop[p] = w.entry_stop[k]
 
 
-@jit
+@jit(specialise=True)
 def flush_pending(controller, fleet, w, pw, pending, t_out, tolerance, states_out) -> None:
     """The dense output of the ``pending`` deferred steps side by side (their three more stages,
     as in the lanes), then their output samples."""
@@ -267,7 +267,7 @@ def flush_pending(controller, fleet, w, pw, pending, t_out, tolerance, states_ou
     sample_entries(controller, fleet, w, pw, pending, t_out, tolerance, states_out)
 
 
-@jit
+@jit(specialise=True)
 def record_states(controller, fleet, w, k, states, t_out, first, stop, tolerance, states_out) -> None:
     """The outcomes of lane ``k``'s run at output samples ``first .. stop-1``, whose states are
     rows ``first ..`` of ``states`` (computed elsewhere), through the sample slots."""
@@ -282,7 +282,7 @@ def record_states(controller, fleet, w, k, states, t_out, first, stop, tolerance
         flush_samples(controller, fleet, w, slots, tolerance, states_out)
 
 
-@jit
+@jit(specialise=True)
 def record_initial(controller, fleet, w, k, y0s, t_out, tolerance, states_out) -> None:
     """The outcomes of lane ``k``'s run at its initial state, as its only sample (a run that stops
     within its first step: the scalar engine's rule, engine.simulation.integrate_compiled)."""

@@ -90,7 +90,7 @@ from leaderfollower.engine.stepping import (
 )
 
 
-@jit
+@jit(specialise=True)
 def start_lane(controller, fleet, w, k, run, y0s, t0, t_end, rtol, atol) -> None:
     """Load run ``run`` into lane ``k``: f(t0, y0) and the initial step (dop853.integrate's rule)."""
     n = y0s.shape[1]
@@ -138,7 +138,7 @@ def start_lane(controller, fleet, w, k, run, y0s, t0, t_end, rtol, atol) -> None
     lf[LF_H_ABS, k] = initial_step(h0, d1, d2, interval)
 
 
-@jit
+@jit(specialise=True)
 def retire_lane(w, k, out_int, out_float, out_robot, ended) -> None:
     """Write the results of lane ``k``'s finished run, then mark it ended (``ended[run] = 1``,
     with release: a thread that reads the mark with acquire sees the results)."""
@@ -162,7 +162,7 @@ def retire_lane(w, k, out_int, out_float, out_robot, ended) -> None:
     store_release(ended, run, ENDED)
 
 
-@jit
+@jit(specialise=True)
 def finish_alone(controller, fleet, w, k, t_out, t_end, rtol, atol, bound, max_steps, tolerance, states_out) -> None:
     """Run lane ``k``'s remaining steps in the scalar engine, from the start of a step (the same
     steps: the vector field and the sums are bit-equal), then its outcomes at the output times it
@@ -189,7 +189,7 @@ def finish_alone(controller, fleet, w, k, t_out, t_end, rtol, atol, bound, max_s
     lf[LF_T, k] = t_stop
 
 
-@jit
+@jit(specialise=True)
 def integrate_runs(
     controller: int,
     fleet: FleetArrays,
@@ -419,17 +419,17 @@ def integrate_runs(
 # one-run stepper (finish_alone) of every controller: the first study compiles them all.
 
 
-@jit
+@jit(specialise=True)
 def integrate_runs_kinematic(*arguments) -> None:
     integrate_runs(KINEMATIC, *arguments)
 
 
-@jit
+@jit(specialise=True)
 def integrate_runs_dynamic(*arguments) -> None:
     integrate_runs(DYNAMIC, *arguments)
 
 
-@jit
+@jit(specialise=True)
 def integrate_runs_adaptive(*arguments) -> None:
     integrate_runs(ADAPTIVE, *arguments)
 

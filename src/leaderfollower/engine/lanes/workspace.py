@@ -90,7 +90,7 @@ def lane_state(w) -> LaneState:
     return LaneState(w.y.reshape((n, LANES)), w.f.reshape((n, LANES)), w.lane_float, w.lane_int, w.acc)
 
 
-@jit
+@jit(specialise=True)
 def copy_run(dst, d: int, src, s: int) -> None:
     """Copy column ``s`` of ``src`` to column ``d`` of ``dst``: a run's state, counters and
     outcome accumulators (each a :class:`LaneState` or a :class:`Handovers`)."""
@@ -105,7 +105,7 @@ def copy_run(dst, d: int, src, s: int) -> None:
         dst.acc[r, d] = src.acc[r, s]
 
 
-@jit
+@jit(specialise=True)
 def first_bad_lane(a, first_row: int, n: int, k: int, bound: float) -> int:
     """Index of the first of ``n`` components of lane ``k`` from row ``first_row`` of ``a`` that
     is not finite or exceeds ``bound``, else -1."""
@@ -116,7 +116,7 @@ def first_bad_lane(a, first_row: int, n: int, k: int, bound: float) -> int:
     return -1
 
 
-@jit
+@jit(specialise=True)
 def move_lane(w, src: int, dst: int) -> None:
     """Copy everything that persists between attempts from lane ``src`` to lane ``dst``."""
     lanes = lane_state(w)
