@@ -385,12 +385,18 @@ def prepare(fleet: FleetArrays, y0: np.ndarray, t_out: np.ndarray, states_out: n
     is the integration's alone): ``(compile_s, load_s)``, see :func:`leaderfollower.engine.warm.prepare`."""
     from leaderfollower.engine.warm import prepare as prepare_kernel  # noqa: PLC0415
 
-    if KERNELS[fleet.controller].signatures:  # in memory already: typing the arguments costs a
-        return 0.0, 0.0  # study of short runs a tenth of its time
+    if fleet.controller in _PREPARED:  # typing the arguments again would cost a study of short
+        return 0.0, 0.0  # runs a tenth of its time
     tolerances = Tolerances(1.0, 1.0, 1.0, 1)
     y0 = np.ascontiguousarray(y0, dtype=float)
     arguments = (fleet, y0, y0, 0.0, 0.0, 1.0, t_out, 0, tolerances, states_out, 0, 0, 0)
-    return prepare_kernel(KERNELS[fleet.controller], arguments)
+    seconds = prepare_kernel(KERNELS[fleet.controller], arguments)
+    _PREPARED.add(fleet.controller)
+    return seconds
+
+
+_PREPARED: set[int] = set()
+"""The controllers whose kernel :func:`prepare` has made ready in this process."""
 
 
 def integrate(
