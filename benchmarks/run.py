@@ -374,7 +374,8 @@ def _ensemble_case(controller: str, duration: float, runs: int, cores: int) -> N
 
     from leaderfollower.engine import dop853, ensemble
     from leaderfollower.engine.fleet import state_layout
-    from leaderfollower.studies.montecarlo import _RunContext, initial_conditions
+    from leaderfollower.studies.draws import initial_conditions
+    from leaderfollower.studies.montecarlo import _RunContext
 
     scenario = study_scenario(controller, duration, runs)  # the study benchmark 9 times too
     spec = scenario.montecarlo

@@ -88,7 +88,7 @@ def test_a_robot_loop_study_runs_on_the_sampled_loop_and_says_so(paper, capsys):
 
 
 def _run_robots(scenario: lf.Scenario, run: int):
-    from leaderfollower.studies.montecarlo import run_scenario  # noqa: PLC0415
+    from leaderfollower.studies.draws import run_scenario  # noqa: PLC0415
 
     return run_scenario(scenario, scenario.montecarlo, run).robots
 

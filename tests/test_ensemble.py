@@ -43,7 +43,8 @@ from leaderfollower.engine.lanes.samples import interpolate_slots, queue_step_sa
 from leaderfollower.engine.lanes.workspace import workspaces
 from leaderfollower.engine.results import _outcome
 from leaderfollower.scenario.types import MonteCarlo, Output, SetpointReference, VanishingReference
-from leaderfollower.studies.montecarlo import initial_conditions, montecarlo
+from leaderfollower.studies.draws import initial_conditions
+from leaderfollower.studies.montecarlo import montecarlo
 
 L = LANES
 

@@ -161,7 +161,7 @@ def test_run_scenarios_of_a_study_keep_names_within_the_limit(paper):
     import dataclasses
 
     from leaderfollower.scenario.types import MonteCarlo
-    from leaderfollower.studies.montecarlo import run_scenario
+    from leaderfollower.studies.draws import run_scenario
 
     scenario = dataclasses.replace(paper("paper-pe-dynamic"), name="n" * 64)
     assert len(run_scenario(scenario, MonteCarlo(), 999_999_999).name) <= 64

@@ -19,19 +19,10 @@ from leaderfollower.engine import dop853, ensemble
 from leaderfollower.engine.results import SETTLE_TOLERANCE
 from leaderfollower.scenario.bundled import bundled_scenario
 from leaderfollower.scenario.types import MonteCarlo, Output
+from leaderfollower.studies import draws as draws_module
 from leaderfollower.studies import montecarlo as montecarlo_module
-from leaderfollower.studies.montecarlo import (
-    RowTable,
-    initial_conditions,
-    initial_poses,
-    montecarlo,
-    run_generator,
-    run_scenario,
-    slowest_results,
-    study_columns,
-    unit_draws,
-    write_study,
-)
+from leaderfollower.studies.draws import initial_conditions, initial_poses, run_generator, run_scenario, unit_draws
+from leaderfollower.studies.montecarlo import RowTable, montecarlo, slowest_results, study_columns, write_study
 from leaderfollower.views.plots import montecarlo_figures
 
 
@@ -81,7 +72,7 @@ def test_a_batchs_seed_words_are_numpys_seed_sequence():
     runs = np.array([0, 1, 2, 255, 65536, 2**31 - 1, 2**32 - 1, *rng.integers(0, 2**32, size=25)], dtype=np.uint64)
     words = np.empty((runs.size, 4), dtype=np.uint64)
     for seed in seeds:
-        montecarlo_module._seed_words(seed, runs, words)
+        draws_module._seed_words(seed, runs, words)
         for run, got in zip(runs.tolist(), words, strict=True):
             assert np.array_equal(got, np.random.SeedSequence([seed, run]).generate_state(4, np.uint64)), (seed, run)
 
@@ -99,17 +90,17 @@ def test_a_batchs_draws_are_each_runs_default_rng(seed):
 
 def test_the_batch_path_is_taken_and_checked_against_numpy(monkeypatch):
     # on this NumPy the batch path gives NumPy's numbers, so studies take it...
-    montecarlo_module._batch_draws_are_numpys.cache_clear()
-    assert montecarlo_module._batch_draws_are_numpys()
+    draws_module._batch_draws_are_numpys.cache_clear()
+    assert draws_module._batch_draws_are_numpys()
     # ...and a batch path that disagreed (here: wrong seed words) would be left for NumPy's own
-    monkeypatch.setattr(montecarlo_module, "_seed_words", lambda seed, runs, out: out.fill(12345))
-    montecarlo_module._batch_draws_are_numpys.cache_clear()
+    monkeypatch.setattr(draws_module, "_seed_words", lambda seed, runs, out: out.fill(12345))
+    draws_module._batch_draws_are_numpys.cache_clear()
     try:
-        assert not montecarlo_module._batch_draws_are_numpys()
+        assert not draws_module._batch_draws_are_numpys()
         expected = np.array([np.random.default_rng([4, run]).uniform(-1.0, 1.0, size=6) for run in range(8)])
         assert np.array_equal(unit_draws(4, range(8), 6), expected)
     finally:
-        montecarlo_module._batch_draws_are_numpys.cache_clear()
+        draws_module._batch_draws_are_numpys.cache_clear()
 
 
 def test_the_initial_poses_of_a_batch_are_each_runs_own(short):

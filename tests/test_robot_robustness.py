@@ -9,7 +9,8 @@ import math
 import leaderfollower as lf
 from leaderfollower.cli import main
 from leaderfollower.scenario.bundled import bundled_scenario
-from leaderfollower.studies.montecarlo import montecarlo, run_scenario
+from leaderfollower.studies.draws import run_scenario
+from leaderfollower.studies.montecarlo import montecarlo
 from leaderfollower.studies.robustness import FACTORS
 
 LOOP = '\n[robot_loop]\nrate_hz = 100.0\ntorque_limit = 20.0\nadaptation = "normalized"\n'

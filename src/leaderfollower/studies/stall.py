@@ -23,7 +23,7 @@ import numpy as np
 
 from leaderfollower.engine.simulation import simulate
 from leaderfollower.scenario.types import MonteCarlo, Scenario
-from leaderfollower.studies.montecarlo import run_scenario
+from leaderfollower.studies.draws import run_scenario
 
 MODES = ("leader", "forwarded", "minimum")
 THRESHOLD = 1e-2

@@ -15,7 +15,8 @@ from matplotlib.figure import Figure as MplFigure
 
 from leaderfollower.engine.outputs import atomic_write
 from leaderfollower.engine.simulation import simulate
-from leaderfollower.studies.montecarlo import Study, run_scenario, study_columns
+from leaderfollower.studies.draws import run_scenario
+from leaderfollower.studies.montecarlo import Study, study_columns
 from leaderfollower.studies.sweep import Sweep, read_rows
 
 REFERENCE_LABELS = {"expression": "PE", "table": "PE (table)", "vanishing": "vanishing", "setpoint": "set point"}
